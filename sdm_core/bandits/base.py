@@ -1,0 +1,189 @@
+"""The one small API every bandit policy answers.
+
+A policy is a dataclass: its constructor arguments are the hyperparameters, its other fields are
+the learned state (plain NumPy arrays of sufficient statistics). Every policy answers:
+
+- ``probabilities(context, eligible)``: the full probability of each arm for this context. It is a
+  pure function of the state and the context, so a decision's propensity is always known;
+- ``select(context, rng, eligible)``: a :class:`Decision` drawn from those probabilities with
+  ``rng`` (the service seeds ``rng`` from the event id, so one event id gives one decision);
+- ``update(context, arm, reward)``: learn from one observed reward;
+- ``to_dict()`` / :func:`policy_from_dict`: the hyperparameters and state as plain JSON values.
+
+Deterministic rules (UCB, LinUCB, ETC, greedy) put probability 1 on their argmax, split evenly
+between tied arms. ``exploration`` mixes any policy with the uniform choice over eligible arms:
+``p = (1 - exploration) * p_policy + exploration / |eligible|``, so propensities are never zero
+when ``exploration > 0`` and logs stay usable for offline evaluation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """One drawn arm with the probability it was drawn with and the whole distribution."""
+
+    arm: int
+    propensity: float
+    probabilities: FloatArray
+
+
+@dataclass(kw_only=True)
+class BanditPolicy:
+    """Shared plumbing of the bandit policies: eligibility, exploration mixing, sampling, state.
+
+    Subclasses implement ``policy_probabilities`` (before exploration mixing) and ``update``.
+    """
+
+    algorithm: ClassVar[str]
+    #: State fields recomputed from the others after loading, never serialized.
+    derived_fields: ClassVar[tuple[str, ...]] = ()
+
+    n_arms: int
+    exploration: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.n_arms < 1:
+            raise ValueError(f"n_arms must be at least 1, got {self.n_arms}")
+        if not 0.0 <= self.exploration <= 1.0:
+            raise ValueError(f"exploration must be in [0, 1], got {self.exploration}")
+
+    # -- the uniform API -------------------------------------------------------------------
+
+    def probabilities(
+        self, context: ArrayLike | None = None, eligible: ArrayLike | None = None
+    ) -> FloatArray:
+        """Probability of each arm for ``context``; zero for arms that are not ``eligible``."""
+        mask = None if eligible is None else eligible_mask(eligible, self.n_arms)
+        p = self.policy_probabilities(self.check_context(context), mask)
+        if self.exploration > 0.0:
+            p = (1.0 - self.exploration) * p + self.exploration * uniform(mask, self.n_arms)
+        return p
+
+    def select(
+        self,
+        context: ArrayLike | None,
+        rng: np.random.Generator,
+        eligible: ArrayLike | None = None,
+    ) -> Decision:
+        """Draw an arm from :meth:`probabilities` with ``rng``."""
+        p = self.probabilities(context, eligible)
+        arm = sample_index(p, rng)
+        return Decision(arm=arm, propensity=float(p[arm]), probabilities=p)
+
+    def policy_probabilities(
+        self, context: FloatArray | None, mask: BoolArray | None
+    ) -> FloatArray:
+        """The policy's own distribution over arms before exploration; ``mask=None``: all arms."""
+        raise NotImplementedError
+
+    def update(self, context: ArrayLike | None, arm: int, reward: float) -> None:
+        """Learn from ``reward`` observed after playing ``arm`` in ``context``."""
+        raise NotImplementedError
+
+    def check_context(self, context: ArrayLike | None) -> FloatArray | None:
+        """Validate the context; context-free policies accept and ignore any context."""
+        return None
+
+    # -- state as plain JSON values ------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        """Hyperparameters and learned state as JSON-serializable values (no pickle)."""
+        params: dict[str, Any] = {}
+        state: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.init:
+                params[f.name] = value
+            elif f.name not in self.derived_fields:
+                state[f.name] = value.tolist() if isinstance(value, np.ndarray) else value
+        return {"algorithm": self.algorithm, "params": params, "state": state}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Replace the learned state with ``state`` (as produced by :meth:`to_dict`)."""
+        for f in dataclasses.fields(self):
+            if f.init or f.name in self.derived_fields:
+                continue
+            current = getattr(self, f.name)
+            if isinstance(current, np.ndarray):
+                value = np.asarray(state[f.name], dtype=current.dtype)
+                if value.shape != current.shape:
+                    raise ValueError(
+                        f"state field {f.name!r} has shape {value.shape}, expected {current.shape}"
+                    )
+                setattr(self, f.name, value)
+            else:
+                setattr(self, f.name, type(current)(state[f.name]))
+        self.refresh_derived()
+
+    def refresh_derived(self) -> None:
+        """Recompute the ``derived_fields`` from the serialized state."""
+
+    # -- shared helpers for subclasses ---------------------------------------------------------
+
+    def check_arm_reward(self, arm: int, reward: float) -> None:
+        if not 0 <= arm < self.n_arms:
+            raise ValueError(f"arm must be in [0, {self.n_arms}), got {arm}")
+        if not math.isfinite(reward):
+            raise ValueError(f"reward must be a finite number, got {reward}")
+
+
+def eligible_mask(eligible: ArrayLike, n_arms: int) -> BoolArray:
+    """Validate a boolean mask of eligible arms."""
+    mask = np.asarray(eligible, dtype=bool)
+    if mask.shape != (n_arms,):
+        raise ValueError(f"eligible must be a boolean mask of length {n_arms}, got {mask.shape}")
+    if not mask.any():
+        raise ValueError("at least one arm must be eligible")
+    return mask
+
+
+def uniform(mask: BoolArray | None, n_arms: int) -> FloatArray | float:
+    """The uniform distribution over the eligible arms (all arms for ``mask=None``)."""
+    return 1.0 / n_arms if mask is None else mask / np.count_nonzero(mask)
+
+
+def argmax_probabilities(scores: FloatArray, mask: BoolArray | None) -> FloatArray:
+    """Probability 1 on the highest-scoring eligible arm, split evenly between exact ties."""
+    if mask is not None:
+        scores = np.where(mask, scores, -np.inf)
+    k = scores.argmax()
+    best = scores == scores[k]
+    ties = np.count_nonzero(best)
+    if ties > 1:
+        split: FloatArray = best / ties
+        return split
+    p = np.zeros(len(scores))
+    p[k] = 1.0
+    return p
+
+
+def sample_index(p: FloatArray, rng: np.random.Generator) -> int:
+    """An index drawn from ``p`` with ``rng`` (inverse CDF; no draw when ``p`` is one-hot)."""
+    arm = int(p.argmax())
+    if p[arm] == 1.0:
+        return arm
+    cdf = np.cumsum(p)
+    arm = int(np.searchsorted(cdf, rng.random() * cdf[-1], side="right"))
+    if arm >= len(p):  # rounding put u*total at the very top: take the last possible arm
+        arm = int(np.flatnonzero(p > 0)[-1])
+    return arm
+
+
+def as_finite_vector(values: ArrayLike, name: str) -> FloatArray:
+    """``values`` as a float64 array, rejecting NaN and infinities with a clear message."""
+    array = np.asarray(values, dtype=np.float64)
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} must contain only finite numbers")
+    return array

@@ -1,0 +1,69 @@
+"""Explore-then-Commit (notes §2.1.1, Algorithm 1; Lattimore and Szepesvari 2020, ch. 6).
+
+Play every arm ``m`` times, then commit to the arm with the highest empirical mean
+``argmax_k mu_hat_k(mK)``. For a known horizon ``T`` the notes set ``m = T^(2/3)``, which bounds
+the regret by ``O(K T^(2/3))``; the finite-time bound is Eq. 3::
+
+    Regret(T) <= m sum_k Delta_k + (T - mK) sum_k Delta_k exp(-m Delta_k^2 / 4)
+
+Exploration plays the least-played eligible arm (round robin when rewards arrive at once, as
+``a_t = (t mod K) + 1`` in Algorithm 1), so excluded arms catch up when they are eligible again.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from sdm_core.bandits.base import BoolArray, FloatArray, argmax_probabilities
+from sdm_core.bandits.counting import CountingPolicy
+
+
+def default_m(horizon: int, n_arms: int) -> int:
+    """``m = T^(2/3)`` of notes §2.1.1, capped so that the mK exploration rounds fit in ``T``."""
+    return max(1, min(math.ceil(math.pow(horizon, 2 / 3)), horizon // n_arms))
+
+
+@dataclass(kw_only=True)
+class ExploreThenCommit(CountingPolicy):
+    """Explore-then-Commit: ``m`` pulls of each arm, then the empirical best arm.
+
+    Parameters:
+        n_arms: number of arms ``K``.
+        m: pulls of each arm before committing. Defaults to ``T^(2/3)`` for ``horizon`` ``T``.
+        horizon: the known horizon ``T``, used only to default ``m``.
+        exploration: uniform mixing rate (see :mod:`sdm_core.bandits.base`).
+
+    Example:
+        >>> import numpy as np
+        >>> policy = ExploreThenCommit(n_arms=2, m=1)
+        >>> for arm, reward in [(0, 0.2), (1, 0.9)]:
+        ...     policy.update(None, arm, reward)
+        >>> policy.probabilities().tolist()
+        [0.0, 1.0]
+    """
+
+    algorithm = "etc"
+
+    m: int | None = None
+    horizon: int | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.m is None:
+            if self.horizon is None:
+                raise ValueError("ETC needs m (pulls per arm) or the horizon to default it")
+            self.m = default_m(self.horizon, self.n_arms)
+        if self.m < 1:
+            raise ValueError(f"m must be at least 1, got {self.m}")
+
+    def policy_probabilities(
+        self, context: FloatArray | None, mask: BoolArray | None
+    ) -> FloatArray:
+        assert self.m is not None
+        exploring = self.n < self.m
+        if mask is not None:
+            exploring &= mask
+        if exploring.any():  # line 2-3: t <= mK, play the arm with fewest pulls
+            return argmax_probabilities(-self.n, exploring)
+        return argmax_probabilities(self.mu_hat, mask)  # line 5: commit

@@ -1,0 +1,136 @@
+"""LinUCB with disjoint linear models (notes §2.2.1, Algorithm 3; Li et al. 2010, Algorithm 1).
+
+Each arm ``k`` keeps a ridge regression of reward on context, Eq. 5::
+
+    theta_k = (D_k^T D_k + lam I)^-1 D_k^T c_k = A_k^-1 b_k
+
+with ``A_k = lam I + sum x x^T`` and ``b_k = sum r x`` over the rounds ``k`` was played, and plays
+the arm with the highest upper confidence bound (Algorithm 3, line 11)::
+
+    a_t = argmax_k theta_k^T x_{t,k} + alpha sqrt(x_{t,k}^T A_k^-1 x_{t,k}),
+    alpha = 1 + sqrt(log(2 / delta) / 2).
+
+The context is either one vector ``x_t`` shared by all arms, shape ``(d,)``, or one vector per arm
+``x_{t,k}``, shape ``(K, d)``. All arms are scored in one NumPy expression, and ``A_k^-1`` and
+``theta_k`` are kept current by the Sherman-Morrison identity, so no step inverts a matrix.
+``A`` and ``b`` are the serialized state (additive, so several processes can add to them);
+``A_inv`` and ``theta`` are derived from them on load.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from sdm_core.bandits.base import (
+    BanditPolicy,
+    BoolArray,
+    FloatArray,
+    argmax_probabilities,
+    as_finite_vector,
+)
+
+
+def alpha_for(delta: float) -> float:
+    """The exploration weight ``alpha = 1 + sqrt(log(2/delta)/2)`` of Li et al. (notes §2.2.1)."""
+    return 1.0 + math.sqrt(math.log(2.0 / delta) / 2.0)
+
+
+@dataclass(kw_only=True)
+class LinUCB(BanditPolicy):
+    """Disjoint LinUCB over a shared context ``(d,)`` or per-arm contexts ``(K, d)``.
+
+    Parameters:
+        n_arms: number of arms ``K``.
+        context_dim: dimension ``d`` of a context vector.
+        lam: ridge regularization ``lambda``; ``A_k`` starts at ``lam * I``.
+        delta: confidence level in (0, 1) that sets ``alpha``.
+        alpha: the exploration weight itself, overriding ``delta``.
+        exploration: uniform mixing rate (see :mod:`sdm_core.bandits.base`).
+
+    Example:
+        >>> import numpy as np
+        >>> policy = LinUCB(n_arms=2, context_dim=2, alpha=0.0)
+        >>> policy.update([1.0, 0.0], 1, 1.0)
+        >>> policy.probabilities([1.0, 0.0]).tolist()
+        [0.0, 1.0]
+    """
+
+    algorithm = "linucb"
+    derived_fields = ("A_inv", "theta")
+
+    context_dim: int
+    lam: float = 1.0
+    delta: float = 0.05
+    alpha: float | None = None
+    A: FloatArray = field(init=False)
+    b: FloatArray = field(init=False)
+    A_inv: FloatArray = field(init=False, repr=False)
+    theta: FloatArray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.context_dim < 1:
+            raise ValueError(f"context_dim must be at least 1, got {self.context_dim}")
+        if self.lam <= 0.0:
+            raise ValueError(f"lam must be positive, got {self.lam}")
+        if not 0.0 < self.delta < 1.0:
+            raise ValueError(f"delta must be in (0, 1), got {self.delta}")
+        if self.alpha is None:
+            self.alpha = alpha_for(self.delta)
+        if self.alpha < 0.0:
+            raise ValueError(f"alpha must be non-negative, got {self.alpha}")
+        identity = np.eye(self.context_dim)
+        self.A = np.tile(self.lam * identity, (self.n_arms, 1, 1))  # line 5
+        self.b = np.zeros((self.n_arms, self.context_dim))  # line 6
+        self.refresh_derived()
+
+    def refresh_derived(self) -> None:
+        self.A_inv = np.linalg.inv(self.A).astype(np.float64)
+        self.theta = np.einsum("kij,kj->ki", self.A_inv, self.b)  # line 8
+
+    def check_context(self, context: ArrayLike | None) -> FloatArray:
+        if context is None:
+            raise ValueError("LinUCB needs a context")
+        x = as_finite_vector(context, "context")
+        if x.shape != (self.context_dim,) and x.shape != (self.n_arms, self.context_dim):
+            d, k = self.context_dim, self.n_arms
+            raise ValueError(
+                f"context must have shape ({d},) or ({k}, {d}) (one row per arm), got {x.shape}"
+            )
+        return x
+
+    def upper_bounds(self, x: FloatArray) -> FloatArray:
+        """``theta_k^T x_{t,k} + alpha sqrt(x_{t,k}^T A_k^-1 x_{t,k})`` for every arm at once."""
+        if x.ndim == 1:  # one context shared by all arms
+            A_inv_x = self.A_inv @ x
+            mean = self.theta @ x
+        else:  # row k is x_{t,k}
+            A_inv_x = np.einsum("kij,kj->ki", self.A_inv, x)
+            mean = np.einsum("ki,ki->k", self.theta, x)
+        width = np.sqrt(np.maximum((A_inv_x * x).sum(axis=1), 0.0))
+        assert self.alpha is not None
+        bounds: FloatArray = mean + self.alpha * width
+        return bounds
+
+    def policy_probabilities(
+        self, context: FloatArray | None, mask: BoolArray | None
+    ) -> FloatArray:
+        assert context is not None
+        return argmax_probabilities(self.upper_bounds(context), mask)  # line 11
+
+    def update(self, context: ArrayLike | None, arm: int, reward: float) -> None:
+        """Lines 12-13 for the played arm; ``context`` as given to select, or just ``x_{t,arm}``."""
+        self.check_arm_reward(arm, reward)
+        x = self.check_context(context)
+        if x.ndim == 2:
+            x = x[arm]
+        A, b, A_inv = self.A[arm], self.b[arm], self.A_inv[arm]  # views of the played arm
+        A += x[:, None] * x  # line 12
+        b += reward * x  # line 13
+        A_inv_x = A_inv @ x  # Sherman-Morrison: (A + x x^T)^-1 from A^-1, no inversion
+        A_inv -= (A_inv_x[:, None] * A_inv_x) / (1.0 + x @ A_inv_x)
+        self.theta[arm] = A_inv @ b
