@@ -36,6 +36,8 @@ class BanditEnv(Protocol):
         """The exact expected reward of every arm for ``context``, shape ``(K,)``."""
         ...
 
-    def sample_reward(self, context: FloatArray | None, arm: int, rng: np.random.Generator) -> float:
+    def sample_reward(
+        self, context: FloatArray | None, arm: int, rng: np.random.Generator
+    ) -> float:
         """A reward drawn for playing ``arm`` in ``context``."""
         ...
