@@ -126,6 +126,29 @@ def simulate(
         typer.echo(f"results written to {json_path}")
 
 
+@app.command()
+def serve(
+    host: Annotated[str, typer.Option(help="Address to listen on.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="Port to listen on.")] = 8000,
+    workers: Annotated[int, typer.Option(help="Worker processes sharing the state.")] = 1,
+    data_dir: Annotated[Path, typer.Option(help="Data directory of the embedded Redis.")] = Path(
+        ".sdm"
+    ),
+    redis_url: Annotated[
+        str | None,
+        typer.Option(help="External Redis 6.2+ (redis://host:port/0); default: embedded."),
+    ] = None,
+    access_log: Annotated[bool, typer.Option(help="Log every request.")] = False,
+) -> None:
+    """Run the decision service (HTTP API at /v1, OpenAPI docs at /docs)."""
+    from app.server import serve as run_service  # the library never needs the service
+
+    try:
+        run_service(host, port, workers, data_dir, redis_url, access_log)
+    except ValueError as error:
+        fail(str(error))
+
+
 def fail(message: str) -> NoReturn:
     """Print ``error: message`` on stderr and exit with code 2 (bad input)."""
     typer.echo(f"error: {message}", err=True)

@@ -21,13 +21,20 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+
+
+class UniformSource(Protocol):
+    """Where a decision's uniform number comes from: a ``np.random.Generator``, or anything with
+    ``random()`` (the service derives it from the event id)."""
+
+    def random(self) -> float: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,7 +81,7 @@ class BanditPolicy:
     def select(
         self,
         context: ArrayLike | None,
-        rng: np.random.Generator,
+        rng: UniformSource,
         eligible: ArrayLike | None = None,
     ) -> Decision:
         """Draw an arm from :meth:`probabilities` with ``rng``."""
@@ -169,7 +176,7 @@ def argmax_probabilities(scores: FloatArray, mask: BoolArray | None) -> FloatArr
     return p
 
 
-def sample_index(p: FloatArray, rng: np.random.Generator) -> int:
+def sample_index(p: FloatArray, rng: UniformSource) -> int:
     """An index drawn from ``p`` with ``rng`` (inverse CDF; no draw when ``p`` is one-hot)."""
     arm = int(p.argmax())
     if p[arm] == 1.0:

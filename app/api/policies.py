@@ -1,0 +1,167 @@
+"""Policies: create, list, read, delete, reset, and their statistics."""
+
+from __future__ import annotations
+
+import time
+
+from fastapi import APIRouter, Response
+
+from app.api.deps import EngineDep, SettingsDep, StoreDep
+from app.api.problems import problems
+from app.auth import AdminKey, ClientKey
+from app.errors import ProblemError, bad_input, policy_not_found
+from app.policy_config import PolicyConfig
+from app.schemas import ArmStats, PolicyCreate, PolicyName, PolicyOut, RewardCounts, StatsResponse
+from app.settings import Settings
+from app.store.redis_store import RedisStore
+
+router = APIRouter(prefix="/v1/policies", tags=["policies"])
+
+
+def policy_out(config: PolicyConfig, version: int) -> PolicyOut:
+    return PolicyOut(
+        name=config.name,
+        algorithm=config.algorithm,
+        arms=list(config.arms),
+        context_dim=config.context_dim,
+        params=config.params,
+        exploration=config.exploration,
+        reward_wait_seconds=config.reward_wait_seconds,
+        default_reward=config.default_reward,
+        created_at=config.created_at,
+        model_version=version,
+    )
+
+
+def checked_config(body: PolicyCreate, settings: Settings) -> PolicyConfig:
+    """The configuration of ``body``, or a 422 naming the field that is wrong."""
+    if len(body.arms) > settings.max_arms:
+        raise bad_input(f"{len(body.arms)} arms; at most {settings.max_arms} are allowed", "arms")
+    if len(set(body.arms)) < len(body.arms):
+        raise bad_input("arm names must be distinct", "arms")
+    if body.context_dim is not None and body.context_dim > settings.max_context_dim:
+        raise bad_input(
+            f"context_dim {body.context_dim} exceeds the limit of {settings.max_context_dim}",
+            "context_dim",
+        )
+    if body.algorithm == "linucb" and body.context_dim is None:
+        raise bad_input("linucb needs context_dim", "context_dim")
+    for reserved in ("n_arms", "context_dim", "exploration"):
+        if reserved in body.params:
+            raise bad_input(f"{reserved} is a field of the policy, not a parameter", "params")
+    config = PolicyConfig(
+        name=body.name,
+        algorithm=body.algorithm,
+        arms=tuple(body.arms),
+        context_dim=body.context_dim,
+        params=body.params,
+        exploration=body.exploration,
+        reward_wait_seconds=body.reward_wait_seconds,
+        default_reward=body.default_reward,
+        created_at=time.time(),
+    )
+    try:
+        policy = config.new_policy()
+    except (ValueError, TypeError) as error:
+        raise bad_input(str(error), "params") from None
+    try:  # the default reward must be one the algorithm can learn
+        policy.update(
+            None if body.context_dim is None else [0.0] * body.context_dim, 0, body.default_reward
+        )
+    except ValueError as error:
+        raise bad_input(str(error), "default_reward") from None
+    return config
+
+
+async def existing_config(store: RedisStore, name: str) -> PolicyConfig:
+    config = await store.get_config(name)
+    if config is None:
+        raise policy_not_found(name)
+    return config
+
+
+@router.post(
+    "",
+    status_code=201,
+    dependencies=[AdminKey],
+    responses=problems(401, 403, 409, 413, 422, 503),
+    summary="Create a policy",
+)
+async def create_policy(body: PolicyCreate, store: StoreDep, settings: SettingsDep) -> PolicyOut:
+    config = checked_config(body, settings)
+    if not await store.create_policy(config):
+        raise ProblemError(409, "Policy exists", f"a policy named {body.name!r} exists", "name")
+    return policy_out(config, 0)
+
+
+@router.get("", dependencies=[ClientKey], responses=problems(401, 503), summary="List policies")
+async def list_policies(store: StoreDep) -> list[PolicyOut]:
+    out = []
+    for config in await store.list_configs():
+        version = await store.model_version(config.name)
+        if version is not None:
+            out.append(policy_out(config, version[0]))
+    return out
+
+
+@router.get(
+    "/{name}", dependencies=[ClientKey], responses=problems(401, 404, 503), summary="Read a policy"
+)
+async def get_policy(name: PolicyName, store: StoreDep) -> PolicyOut:
+    config = await existing_config(store, name)
+    version = await store.model_version(name)
+    if version is None:
+        raise policy_not_found(name)
+    return policy_out(config, version[0])
+
+
+@router.delete(
+    "/{name}",
+    status_code=204,
+    dependencies=[AdminKey],
+    responses=problems(401, 403, 404, 503),
+    summary="Delete a policy, its model and its log",
+)
+async def delete_policy(name: PolicyName, store: StoreDep, engine: EngineDep) -> Response:
+    if not await store.delete_policy(name):
+        raise policy_not_found(name)
+    engine.forget(name)
+    return Response(status_code=204)
+
+
+@router.post(
+    "/{name}/reset",
+    dependencies=[AdminKey],
+    responses=problems(401, 403, 404, 503),
+    summary="Forget what a policy learned (the log is kept)",
+)
+async def reset_policy(name: PolicyName, store: StoreDep, engine: EngineDep) -> PolicyOut:
+    config = await existing_config(store, name)
+    version = await store.reset_policy(config)
+    engine.forget(name)
+    return policy_out(config, version)
+
+
+@router.get(
+    "/{name}/stats",
+    dependencies=[ClientKey],
+    responses=problems(401, 404, 503),
+    summary="Decisions, learned counts per arm, and reward outcomes",
+)
+async def policy_stats(name: PolicyName, store: StoreDep) -> StatsResponse:
+    config = await existing_config(store, name)
+    version, n, s = await store.arm_statistics(config)
+    counters = await store.counters(name)
+    arms = {
+        arm: ArmStats(
+            n=float(n[k]), reward_sum=float(s[k]), decisions=counters.get(f"decisions:{k}", 0)
+        )
+        for k, arm in enumerate(config.arms)
+    }
+    return StatsResponse(
+        decisions=counters.get("decisions", 0),
+        pending=await store.pending_count(name),
+        model_version=version,
+        arms=arms,
+        rewards=RewardCounts(**{key: counters.get(key, 0) for key in RewardCounts.model_fields}),
+    )

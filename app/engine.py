@@ -1,0 +1,180 @@
+"""Decisions and rewards: the service's hot paths, on a per-process cache of each policy.
+
+Each API process keeps the ``sdm_core`` policy of every policy it serves, rebuilt from Redis
+when the model version there has moved on. The version is checked at most every
+``model_refresh_seconds``, so a decision costs one Redis round trip (the atomic write of the
+event), and a process decides with a model at most that old. Rewards are applied in Redis by
+one atomic script each; default rewards by a sweeper that every process runs (the script claims
+each due event once, so several sweepers never apply one twice).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import logging
+import time
+import uuid
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from app import metrics
+from app.errors import ProblemError, bad_input
+from app.featurize import context_vector
+from app.policy_config import PolicyConfig
+from app.schemas import DecideRequest, DecideResponse
+from app.settings import Settings
+from app.store.redis_store import PolicyNotFoundError, RedisStore, RewardStatus
+from sdm_core.bandits import BanditPolicy, ThompsonSampling
+
+log = logging.getLogger("sdm.engine")
+
+
+class EventDraw:
+    """The uniform number of one decision, derived from its event id (the same id, the same
+    draw: on the same model version, the same event id gives the same decision)."""
+
+    def __init__(self, event_id: str) -> None:
+        digest = hashlib.blake2b(event_id.encode(), digest_size=8).digest()
+        self.u = int.from_bytes(digest, "big") / 2.0**64
+
+    def random(self) -> float:
+        return self.u
+
+
+@dataclass
+class CachedPolicy:
+    config: PolicyConfig
+    policy: BanditPolicy
+    version: int
+    epoch: str
+    checked_at: float
+
+
+class DecisionEngine:
+    def __init__(self, store: RedisStore, settings: Settings) -> None:
+        self.store = store
+        self.settings = settings
+        self.cache: dict[str, CachedPolicy] = {}
+
+    async def cached_policy(self, name: str) -> CachedPolicy:
+        """The policy ``name`` as this process decides with it, refreshed when it is stale."""
+        now = time.monotonic()
+        cached = self.cache.get(name)
+        if cached is not None:
+            if now - cached.checked_at < self.settings.model_refresh_seconds:
+                return cached
+            current = await self.store.model_version(name)
+            if current == (cached.version, cached.epoch):
+                cached.checked_at = now
+                return cached
+            if current is None or current[1] != cached.epoch:
+                cached = None  # deleted, reset or re-created: read the configuration again
+        config = cached.config if cached is not None else await self.store.get_config(name)
+        model = None if config is None else await self.store.load_model(config)
+        if config is None or model is None:
+            self.cache.pop(name, None)
+            raise PolicyNotFoundError(name)
+        fresh = CachedPolicy(
+            config, config.policy_from_arrays(model.arrays), model.version, model.epoch, now
+        )
+        self.cache[name] = fresh
+        return fresh
+
+    def forget(self, name: str) -> None:
+        self.cache.pop(name, None)
+
+    async def decide(self, name: str, request: DecideRequest) -> DecideResponse:
+        cached = await self.cached_policy(name)
+        config = cached.config
+        x = context_vector(request.context, config)
+        eligible = eligible_mask(config, request.excluded_arms)
+        event_id = request.event_id or uuid.uuid4().hex
+        decision = cached.policy.select(x, EventDraw(event_id), eligible)
+        arm = config.arms[decision.arm]
+        record: dict[str, Any] = {
+            "event_id": event_id,
+            "timestamp": time.time(),
+            "arm": arm,
+            "propensity": decision.propensity,
+            "probabilities": dict(zip(config.arms, decision.probabilities.tolist(), strict=True)),
+            "model_version": cached.version,
+            "context": request.context,
+            "excluded_arms": request.excluded_arms,
+        }
+        learned_x = None
+        if config.kind == "linucb" and x is not None:
+            learned_x = x[decision.arm] if x.ndim == 2 else x
+        write = await self.store.record_decision(config, event_id, decision.arm, learned_x, record)
+        if write.stored_decision is not None:  # this event id was decided before: same answer
+            record = write.stored_decision
+        else:
+            metrics.DECISIONS.labels(policy=name, arm=arm).inc()
+        return DecideResponse(
+            event_id=record["event_id"],
+            arm=record["arm"],
+            propensity=record["propensity"],
+            probabilities=record["probabilities"],
+            model_version=record["model_version"],
+        )
+
+    async def reward(self, name: str, event_id: str, reward: float) -> RewardStatus:
+        cached = await self.cached_policy(name)
+        config, policy = cached.config, cached.policy
+        bernoulli = isinstance(policy, ThompsonSampling) and policy.likelihood == "bernoulli"
+        if bernoulli and not 0.0 <= reward <= 1.0:
+            raise bad_input("bernoulli Thompson sampling learns rewards in [0, 1]", "reward")
+        status, _ = await self.store.record_reward(config.name, event_id, reward)
+        metrics.REWARDS.labels(policy=name, status=status).inc()
+        if status == "unknown":
+            raise ProblemError(
+                404,
+                "Event not found",
+                f"no decision {event_id!r} of policy {name!r} is awaiting a reward: it was "
+                "never made, or it expired (nothing was changed)",
+                "event_id",
+            )
+        return status
+
+    async def apply_due_defaults(self) -> int:
+        """Apply every default reward that is due, for every policy; the number applied."""
+        total = 0
+        for config in await self.store.list_configs():
+            while True:
+                applied, taken = await self.store.apply_default_rewards(
+                    config, self.settings.sweep_batch
+                )
+                total += applied
+                if applied:
+                    metrics.DEFAULTED.labels(policy=config.name).inc(applied)
+                if taken < self.settings.sweep_batch:
+                    break
+        return total
+
+    async def run_sweeper(self) -> None:
+        """Apply due default rewards every ``sweep_interval_seconds``, until cancelled."""
+        while True:
+            try:
+                await self.apply_due_defaults()
+            except Exception:  # Redis down or a transient fault: try again next interval
+                log.warning("default-reward sweep failed; retrying", exc_info=True)
+            await asyncio.sleep(self.settings.sweep_interval_seconds)
+
+
+def eligible_mask(config: PolicyConfig, excluded: list[str]) -> np.ndarray | None:
+    """The eligible arms as a mask, or a 422 naming ``excluded_arms``."""
+    if not excluded:
+        return None
+    index = {arm: k for k, arm in enumerate(config.arms)}
+    unknown = [arm for arm in excluded if arm not in index]
+    if unknown:
+        raise bad_input(
+            f"unknown arms {unknown}; this policy has {list(config.arms)}", "excluded_arms"
+        )
+    mask = np.ones(config.n_arms, dtype=bool)
+    mask[[index[arm] for arm in excluded]] = False
+    if not mask.any():
+        raise bad_input("every arm is excluded; at least one must stay eligible", "excluded_arms")
+    return mask

@@ -1,0 +1,104 @@
+"""Errors as ``application/problem+json`` (RFC 9457): title, status, detail, the field at fault."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from redis.exceptions import BusyLoadingError, ConnectionError, TimeoutError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from app.store.redis_store import PolicyNotFoundError
+
+PROBLEM = "application/problem+json"
+RETRY_AFTER_SECONDS = "1"
+
+
+class ProblemError(Exception):
+    """An error the client can act on, answered as a problem document."""
+
+    def __init__(
+        self,
+        status: int,
+        title: str,
+        detail: str,
+        field: str | None = None,
+        headers: dict[str, str] | None = None,
+    ) -> None:
+        super().__init__(detail)
+        self.status, self.title, self.detail, self.field = status, title, detail, field
+        self.headers = headers
+
+
+def problem(
+    status: int,
+    title: str,
+    detail: str,
+    field: str | None = None,
+    headers: dict[str, str] | None = None,
+) -> JSONResponse:
+    body: dict[str, Any] = {
+        "type": "about:blank",
+        "title": title,
+        "status": status,
+        "detail": detail,
+    }
+    if field is not None:
+        body["field"] = field
+    return JSONResponse(body, status_code=status, media_type=PROBLEM, headers=headers)
+
+
+def bad_input(detail: str, field: str) -> ProblemError:
+    return ProblemError(422, "Invalid request", detail, field)
+
+
+def policy_not_found(name: str) -> ProblemError:
+    return ProblemError(404, "Policy not found", f"no policy named {name!r}", "name")
+
+
+def field_of(location: tuple[Any, ...] | list[Any]) -> str:
+    """``("body", "context", 3)`` as ``"context[3]"``: the offending field as a client writes it."""
+    parts = [
+        part
+        for part in location
+        if part not in ("body", "query", "path") and not (isinstance(part, str) and "[" in part)
+    ]  # pydantic names the union member it tried ("list[float]"): not a field of the client's
+    text = ""
+    for part in parts:
+        text += f"[{part}]" if isinstance(part, int) else (f".{part}" if text else str(part))
+    return text or "body"
+
+
+def install(app: FastAPI) -> None:
+    """Answer every error of the service as a problem document."""
+
+    @app.exception_handler(ProblemError)
+    async def on_problem(request: Request, error: ProblemError) -> JSONResponse:
+        return problem(error.status, error.title, error.detail, error.field, error.headers)
+
+    @app.exception_handler(RequestValidationError)
+    async def on_validation(request: Request, error: RequestValidationError) -> JSONResponse:
+        first = error.errors()[0]
+        field = field_of(first.get("loc", ()))
+        return problem(422, "Invalid request", f"{field}: {first.get('msg', 'invalid')}", field)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def on_http(request: Request, error: StarletteHTTPException) -> JSONResponse:
+        return problem(error.status_code, str(error.detail), str(error.detail))
+
+    @app.exception_handler(PolicyNotFoundError)
+    async def on_missing_policy(request: Request, error: PolicyNotFoundError) -> JSONResponse:
+        return problem(404, "Policy not found", f"no policy named {error.args[0]!r}", "name")
+
+    async def on_redis_down(request: Request, error: Exception) -> JSONResponse:
+        return problem(
+            503,
+            "Storage unavailable",
+            "Redis cannot be reached; nothing was written. Retry shortly.",
+            headers={"Retry-After": RETRY_AFTER_SECONDS},
+        )
+
+    for redis_error in (ConnectionError, TimeoutError, BusyLoadingError, OSError):
+        app.add_exception_handler(redis_error, on_redis_down)

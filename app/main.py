@@ -1,0 +1,75 @@
+"""The FastAPI application: ``create_app()`` builds it (``uvicorn --factory app.main:create_app``).
+
+Settings come from ``SDM_*`` environment variables (``app/settings.py``). Without
+``SDM_REDIS_URL`` the app starts an embedded Redis in ``SDM_DATA_DIR``; ``sdm serve`` starts that
+server once for all its worker processes and hands them its URL.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import AsyncIterator
+
+from fastapi import FastAPI
+
+import sdm_core
+from app import errors
+from app.api import decisions, events, health, policies, rewards
+from app.engine import DecisionEngine
+from app.middleware import BodySizeLimit, RequestMetrics
+from app.settings import Settings
+from app.store.embedded import EmbeddedRedis
+from app.store.redis_store import RedisStore
+
+DESCRIPTION = """
+Decisions for applications: ask **decide** which arm (landing page, layout, offer) to show for a
+context, report its **reward** later. Bandit policies from `sdm_core` (ETC, UCB, LinUCB,
+epsilon-greedy, Thompson sampling) learn from the rewards; every decision is logged with its
+propensity for offline evaluation. State lives in Redis, shared by all API processes.
+
+Errors are `application/problem+json` documents naming the offending `field`.
+"""
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+    settings.keys  # noqa: B018 - a malformed SDM_API_KEYS fails at start, not at first request
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        embedded = EmbeddedRedis(settings.data_dir) if settings.redis_url is None else None
+        url = embedded.url if embedded is not None else settings.redis_url
+        assert url is not None
+        store = RedisStore.from_url(
+            url,
+            timeout=settings.redis_timeout_seconds,
+            log_cap=settings.event_log_max_entries,
+            retention_seconds=settings.event_retention_seconds,
+        )
+        engine = DecisionEngine(store, settings)
+        app.state.store, app.state.engine = store, engine
+        sweeper = asyncio.create_task(engine.run_sweeper())
+        try:
+            yield
+        finally:
+            sweeper.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await sweeper
+            await store.close()
+            if embedded is not None:
+                embedded.shutdown()
+
+    app = FastAPI(
+        title="sdm decision service",
+        version=sdm_core.__version__,
+        description=DESCRIPTION,
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    errors.install(app)
+    for router in (policies.router, decisions.router, rewards.router, events.router, health.router):
+        app.include_router(router)
+    app.add_middleware(RequestMetrics)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    return app

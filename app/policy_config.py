@@ -1,0 +1,85 @@
+"""A policy as the service stores it: its configuration, and how it maps onto ``sdm_core``.
+
+The service keeps no algorithm of its own. A policy's configuration names an ``sdm_core``
+bandit and its hyperparameters; the learned state in Redis is that bandit's additive sufficient
+statistics (per-arm counts and reward sums; LinUCB's ``A_k`` and ``b_k`` too), which rebuild the
+very ``sdm_core`` object that decides.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from sdm_core.bandits import BanditPolicy, make_policy
+
+#: How a reward changes the learned state: counts and sums only, or LinUCB's A_k and b_k too.
+Kind = Literal["counts", "linucb"]
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """What ``POST /v1/policies`` fixes for the life of a policy."""
+
+    name: str
+    algorithm: str
+    arms: tuple[str, ...]
+    context_dim: int | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+    exploration: float = 0.0
+    reward_wait_seconds: float = 600.0
+    default_reward: float = 0.0
+    created_at: float = 0.0
+
+    @property
+    def kind(self) -> Kind:
+        return "linucb" if self.algorithm == "linucb" else "counts"
+
+    @property
+    def n_arms(self) -> int:
+        return len(self.arms)
+
+    def new_policy(self) -> BanditPolicy:
+        """A fresh ``sdm_core`` policy; raises ``ValueError`` for bad hyperparameters."""
+        extra: dict[str, Any] = {}
+        if self.algorithm == "linucb":
+            if self.context_dim is None:
+                raise ValueError("linucb needs context_dim")
+            extra["context_dim"] = self.context_dim
+        return make_policy(
+            self.algorithm,
+            n_arms=self.n_arms,
+            exploration=self.exploration,
+            **extra,
+            **self.params,
+        )
+
+    def policy_from_arrays(self, arrays: dict[str, np.ndarray]) -> BanditPolicy:
+        """The ``sdm_core`` policy whose learned state is ``arrays`` (see :func:`state_arrays`)."""
+        policy = self.new_policy()
+        if self.kind == "linucb":
+            policy.load_state({"A": arrays["A"], "b": arrays["b"]})
+        else:
+            policy.load_state({"n": arrays["n"], "reward_sum": arrays["s"]})
+        return policy
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), allow_nan=False)
+
+    @classmethod
+    def from_json(cls, text: str | bytes) -> PolicyConfig:
+        data = json.loads(text)
+        data["arms"] = tuple(data["arms"])
+        return cls(**data)
+
+
+def state_arrays(policy: BanditPolicy) -> dict[str, np.ndarray]:
+    """The additive statistics of ``policy`` under the names the store uses (n, s, A, b)."""
+    state = policy.to_dict()["state"]
+    arrays = {key: np.asarray(value, dtype=np.float64) for key, value in state.items()}
+    if "reward_sum" in arrays:
+        arrays["s"] = arrays.pop("reward_sum")
+    return arrays

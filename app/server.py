@@ -1,0 +1,68 @@
+"""``sdm serve``: the embedded Redis (unless a URL is given), then uvicorn with N workers."""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import shutil
+import socket
+from pathlib import Path
+
+import uvicorn
+
+from app.settings import Settings
+from app.store.embedded import EmbeddedRedis
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (a name or an address) resolves only to loopback addresses."""
+    try:
+        addresses = {info[4][0] for info in socket.getaddrinfo(host, None)}
+    except socket.gaierror:
+        return False
+    return all(
+        ipaddress.ip_address(str(address).split("%")[0]).is_loopback for address in addresses
+    )
+
+
+def serve(
+    host: str,
+    port: int,
+    workers: int,
+    data_dir: Path,
+    redis_url: str | None,
+    access_log: bool = False,
+) -> None:
+    """Run the service until interrupted. Raises ``ValueError`` for a setting it refuses."""
+    os.environ["SDM_DATA_DIR"] = str(data_dir)
+    if redis_url is not None:
+        os.environ["SDM_REDIS_URL"] = redis_url
+    settings = Settings()
+    if not settings.keys and not is_loopback(host):
+        raise ValueError(
+            f"refusing to listen on {host} without API keys: set SDM_API_KEYS "
+            '("admin:<key>,client:<key>") or bind to 127.0.0.1'
+        )
+    if workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {workers}")
+    embedded = EmbeddedRedis(settings.data_dir) if settings.redis_url is None else None
+    try:
+        if embedded is not None:  # one server for every worker process
+            os.environ["SDM_REDIS_URL"] = embedded.url
+        if workers > 1:  # /metrics adds up the workers' counters
+            metrics_dir = settings.data_dir / "prometheus"
+            shutil.rmtree(metrics_dir, ignore_errors=True)
+            metrics_dir.mkdir(parents=True)
+            os.environ["PROMETHEUS_MULTIPROC_DIR"] = str(metrics_dir)
+        uvicorn.run(
+            "app.main:create_app",
+            factory=True,
+            host=host,
+            port=port,
+            workers=workers,
+            access_log=access_log,
+            log_level="info",
+        )
+    finally:
+        if embedded is not None:
+            embedded.shutdown()

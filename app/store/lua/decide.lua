@@ -1,0 +1,20 @@
+-- Record one decision: the event (for its reward), its deadline, and its log entry.
+-- KEYS: model, event, pending, log, counters
+-- ARGV: event_id, arm index, packed context, reward wait ms, event ttl ms, decision JSON, log cap
+-- Returns {'ok', version}, {'exists', stored decision JSON} (same event id again), or {'missing'}.
+if redis.call('EXISTS', KEYS[1]) == 0 then
+  return {'missing'}
+end
+local stored = redis.call('HGET', KEYS[2], 'decision')
+if stored then
+  return {'exists', stored}
+end
+local deadline = now_ms() + tonumber(ARGV[4])
+redis.call('HSET', KEYS[2], 'arm', ARGV[2], 'x', ARGV[3], 'deadline', deadline,
+  'epoch', redis.call('HGET', KEYS[1], 'epoch'), 'state', 'pending', 'decision', ARGV[6])
+redis.call('PEXPIRE', KEYS[2], ARGV[5])
+redis.call('ZADD', KEYS[3], deadline, ARGV[1])
+redis.call('XADD', KEYS[4], 'MAXLEN', '~', ARGV[7], '*', 'type', 'decision', 'data', ARGV[6])
+redis.call('HINCRBY', KEYS[5], 'decisions', 1)
+redis.call('HINCRBY', KEYS[5], 'decisions:' .. ARGV[2], 1)
+return {'ok', redis.call('HGET', KEYS[1], 'version')}

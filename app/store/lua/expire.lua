@@ -1,0 +1,25 @@
+-- Learn the default reward for decisions whose reward wait has passed, each exactly once:
+-- the event leaves the pending set in the same atomic step that learns it.
+-- KEYS: model, pending, log, counters
+-- ARGV: event key prefix (same hash tag), default reward (a JSON number), log cap, batch size
+-- Returns {defaults applied, events taken off the pending set}.
+if redis.call('EXISTS', KEYS[1]) == 0 then
+  return {0, 0}
+end
+local now = now_ms()
+local due = redis.call('ZRANGEBYSCORE', KEYS[2], '-inf', now, 'LIMIT', 0, tonumber(ARGV[4]))
+local epoch = redis.call('HGET', KEYS[1], 'epoch')
+local applied = 0
+for _, event_id in ipairs(due) do
+  redis.call('ZREM', KEYS[2], event_id)
+  local event_key = ARGV[1] .. event_id
+  local event = redis.call('HMGET', event_key, 'state', 'epoch', 'arm', 'x')
+  if event[1] == 'pending' and event[2] == epoch then
+    learn(KEYS[1], tonumber(event[3]), tonumber(ARGV[2]), event[4])
+    redis.call('HSET', event_key, 'state', 'defaulted')
+    redis.call('HINCRBY', KEYS[4], 'defaulted', 1)
+    log_outcome(KEYS[3], ARGV[3], cjson.encode(event_id), ARGV[2], 'defaulted', now)
+    applied = applied + 1
+  end
+end
+return {applied, #due}

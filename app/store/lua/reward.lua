@@ -1,0 +1,27 @@
+-- Join a reward to its decision and learn it at most once, only within the reward wait.
+-- KEYS: model, event, pending, log, counters
+-- ARGV: event_id, reward (a JSON number), log cap, event_id as a JSON string
+-- Returns {status, version} with status accepted | duplicate | late, or {'unknown'}, {'missing'}.
+if redis.call('EXISTS', KEYS[1]) == 0 then
+  return {'missing'}
+end
+local event = redis.call('HMGET', KEYS[2], 'state', 'deadline', 'epoch', 'arm', 'x')
+if not event[1] or event[3] ~= redis.call('HGET', KEYS[1], 'epoch') then
+  redis.call('HINCRBY', KEYS[5], 'unknown', 1)  -- never decided, expired, or before a reset
+  return {'unknown'}
+end
+local now = now_ms()
+local status
+if event[1] == 'rewarded' then
+  status = 'duplicate'
+elseif event[1] == 'defaulted' or now > tonumber(event[2]) then
+  status = 'late'
+else
+  status = 'accepted'
+  learn(KEYS[1], tonumber(event[4]), tonumber(ARGV[2]), event[5])
+  redis.call('HSET', KEYS[2], 'state', 'rewarded')
+  redis.call('ZREM', KEYS[3], ARGV[1])
+end
+redis.call('HINCRBY', KEYS[5], status, 1)
+log_outcome(KEYS[4], ARGV[3], ARGV[4], ARGV[2], status, now)
+return {status, redis.call('HGET', KEYS[1], 'version')}
