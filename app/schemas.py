@@ -46,6 +46,25 @@ class PolicyCreate(BaseModel):
 
 
 class PolicyOut(BaseModel):
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "name": "home",
+                    "algorithm": "linucb",
+                    "arms": ["spring-sale", "new-arrivals", "bestsellers"],
+                    "context_dim": 16,
+                    "params": {"delta": 0.05},
+                    "exploration": 0.05,
+                    "reward_wait_seconds": 600.0,
+                    "default_reward": 0.0,
+                    "created_at": 1765700000.0,
+                    "model_version": 42,
+                }
+            ]
+        }
+    )
+
     name: str
     algorithm: str
     arms: list[str]
