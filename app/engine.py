@@ -126,8 +126,9 @@ class DecisionEngine:
         bernoulli = isinstance(policy, ThompsonSampling) and policy.likelihood == "bernoulli"
         if bernoulli and not 0.0 <= reward <= 1.0:
             raise bad_input("bernoulli Thompson sampling learns rewards in [0, 1]", "reward")
-        status, _ = await self.store.record_reward(config.name, event_id, reward)
-        metrics.REWARDS.labels(policy=name, status=status).inc()
+        status, arm = await self.store.record_reward(config.name, event_id, reward)
+        arm_name = "" if arm is None else config.arms[arm]
+        metrics.REWARDS.labels(policy=name, arm=arm_name, status=status).inc()
         if status == "unknown":
             raise ProblemError(
                 404,

@@ -29,8 +29,8 @@ REQUESTS = Counter(
 DECISIONS = Counter("sdm_decisions", "Decisions made, by policy and arm.", ["policy", "arm"])
 REWARDS = Counter(
     "sdm_rewards",
-    "Rewards received, by policy and outcome (accepted, duplicate, late, unknown).",
-    ["policy", "status"],
+    "Rewards received, by policy, arm and outcome (accepted, duplicate, late; unknown: no arm).",
+    ["policy", "arm", "status"],
 )
 DEFAULTED = Counter("sdm_default_rewards", "Default rewards applied, by policy.", ["policy"])
 

@@ -265,7 +265,10 @@ class RedisStore:
     async def record_reward(
         self, name: str, event_id: str, reward: float
     ) -> tuple[RewardStatus | Literal["unknown"], int | None]:
-        """Join ``reward`` to its event; learn it if it is the first within the reward wait."""
+        """Join ``reward`` to its event; learn it if it is the first within the reward wait.
+
+        Returns the outcome and, unless the event is unknown, the index of its arm.
+        """
         keys = PolicyKeys(name)
         result = await self._reward(
             keys=[keys.model, keys.event(event_id), keys.pending, keys.log, keys.counters],
@@ -276,7 +279,7 @@ class RedisStore:
             raise PolicyNotFoundError(name)
         if status == "unknown":
             return "unknown", None
-        return status, int(result[1])
+        return status, int(result[2])
 
     async def apply_default_rewards(self, config: PolicyConfig, batch: int) -> tuple[int, int]:
         """Learn the default reward for up to ``batch`` decisions past their reward wait.

@@ -1,7 +1,8 @@
 -- Join a reward to its decision and learn it at most once, only within the reward wait.
 -- KEYS: model, event, pending, log, counters
 -- ARGV: event_id, reward (a JSON number), log cap, event_id as a JSON string
--- Returns {status, version} with status accepted | duplicate | late, or {'unknown'}, {'missing'}.
+-- Returns {status, version, arm} with status accepted | duplicate | late, or {'unknown'},
+-- {'missing'}.
 if redis.call('EXISTS', KEYS[1]) == 0 then
   return {'missing'}
 end
@@ -24,4 +25,4 @@ else
 end
 redis.call('HINCRBY', KEYS[5], status, 1)
 log_outcome(KEYS[4], ARGV[3], ARGV[4], ARGV[2], status, now)
-return {status, redis.call('HGET', KEYS[1], 'version')}
+return {status, redis.call('HGET', KEYS[1], 'version'), event[4]}
