@@ -5,7 +5,9 @@ from __future__ import annotations
 import ipaddress
 import os
 import shutil
+import signal
 import socket
+import sys
 from pathlib import Path
 
 import uvicorn
@@ -45,6 +47,9 @@ def serve(
         )
     if workers < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
+    # uvicorn re-raises the SIGTERM it stopped on once it has shut down; exiting through
+    # SystemExit instead lets the embedded Redis below save and stop.
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(0))
     embedded = EmbeddedRedis(settings.data_dir) if settings.redis_url is None else None
     try:
         if embedded is not None:  # one server for every worker process
