@@ -11,6 +11,7 @@ each due event once, so several sweepers never apply one twice).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import hashlib
 import logging
 import time
@@ -19,9 +20,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from redis.exceptions import ConnectionError as RedisConnectionError
+from redis.exceptions import TimeoutError as RedisTimeoutError
 
 from app import metrics
-from app.errors import ProblemError, bad_input
+from app.errors import ProblemError, bad_input, storage_unavailable
 from app.featurize import context_vector
 from app.policy_config import PolicyConfig
 from app.schemas import DecideRequest, DecideResponse
@@ -107,7 +110,12 @@ class DecisionEngine:
         learned_x = None
         if config.kind == "linucb" and x is not None:
             learned_x = x[decision.arm] if x.ndim == 2 else x
-        write = await self.store.record_decision(config, event_id, decision.arm, learned_x, record)
+        try:
+            write = await self.store.record_decision(
+                config, event_id, decision.arm, learned_x, record
+            )
+        except (RedisConnectionError, RedisTimeoutError):
+            raise storage_unavailable(event_id) from None
         if write.stored_decision is not None:  # this event id was decided before: same answer
             record = write.stored_decision
         else:
@@ -154,14 +162,20 @@ class DecisionEngine:
                     break
         return total
 
-    async def run_sweeper(self) -> None:
-        """Apply due default rewards every ``sweep_interval_seconds``, until cancelled."""
-        while True:
+    async def run_sweeper(self, stop: asyncio.Event) -> None:
+        """Apply due default rewards every ``sweep_interval_seconds`` until ``stop`` is set.
+
+        A flag, not task cancellation, ends the loop: on Python 3.11 ``asyncio.wait_for`` inside
+        redis-py can swallow a cancellation that lands as a command completes.
+        """
+        while not stop.is_set():
             try:
                 await self.apply_due_defaults()
             except Exception:  # Redis down or a transient fault: try again next interval
                 log.warning("default-reward sweep failed; retrying", exc_info=True)
-            await asyncio.sleep(self.settings.sweep_interval_seconds)
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(self.settings.sweep_interval_seconds):
+                    await stop.wait()
 
 
 def eligible_mask(config: PolicyConfig, excluded: list[str]) -> np.ndarray | None:

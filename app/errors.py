@@ -26,10 +26,11 @@ class ProblemError(Exception):
         detail: str,
         field: str | None = None,
         headers: dict[str, str] | None = None,
+        extra: dict[str, Any] | None = None,
     ) -> None:
         super().__init__(detail)
         self.status, self.title, self.detail, self.field = status, title, detail, field
-        self.headers = headers
+        self.headers, self.extra = headers, extra or {}
 
 
 def problem(
@@ -38,6 +39,7 @@ def problem(
     detail: str,
     field: str | None = None,
     headers: dict[str, str] | None = None,
+    extra: dict[str, Any] | None = None,
 ) -> JSONResponse:
     body: dict[str, Any] = {
         "type": "about:blank",
@@ -47,7 +49,25 @@ def problem(
     }
     if field is not None:
         body["field"] = field
+    body.update(extra or {})
     return JSONResponse(body, status_code=status, media_type=PROBLEM, headers=headers)
+
+
+def storage_unavailable(event_id: str | None = None) -> ProblemError:
+    """503 for Redis down or too slow. Every write is one atomic script, so nothing is ever half
+    written, but a request whose answer timed out may have been applied: a retry with the same
+    event id is safe (a repeated decision returns the first, a second reward is not learned)."""
+    detail = (
+        "Redis did not answer; the request was applied entirely or not at all. Retry shortly: "
+        "retrying with the same event_id is safe."
+    )
+    return ProblemError(
+        503,
+        "Storage unavailable",
+        detail,
+        headers={"Retry-After": RETRY_AFTER_SECONDS},
+        extra={} if event_id is None else {"event_id": event_id},
+    )
 
 
 def bad_input(detail: str, field: str) -> ProblemError:
@@ -76,7 +96,9 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(ProblemError)
     async def on_problem(request: Request, error: ProblemError) -> JSONResponse:
-        return problem(error.status, error.title, error.detail, error.field, error.headers)
+        return problem(
+            error.status, error.title, error.detail, error.field, error.headers, error.extra
+        )
 
     @app.exception_handler(RequestValidationError)
     async def on_validation(request: Request, error: RequestValidationError) -> JSONResponse:
@@ -93,12 +115,8 @@ def install(app: FastAPI) -> None:
         return problem(404, "Policy not found", f"no policy named {error.args[0]!r}", "name")
 
     async def on_redis_down(request: Request, error: Exception) -> JSONResponse:
-        return problem(
-            503,
-            "Storage unavailable",
-            "Redis cannot be reached; nothing was written. Retry shortly.",
-            headers={"Retry-After": RETRY_AFTER_SECONDS},
-        )
+        unavailable = storage_unavailable()
+        return problem(503, unavailable.title, unavailable.detail, headers=unavailable.headers)
 
     for redis_error in (ConnectionError, TimeoutError, BusyLoadingError, OSError):
         app.add_exception_handler(redis_error, on_redis_down)

@@ -49,13 +49,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
         engine = DecisionEngine(store, settings)
         app.state.store, app.state.engine = store, engine
-        sweeper = asyncio.create_task(engine.run_sweeper())
+        stop = asyncio.Event()
+        sweeper = asyncio.create_task(engine.run_sweeper(stop))
         try:
             yield
         finally:
-            sweeper.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await sweeper
+            stop.set()
+            await sweeper
             await store.close()
             if embedded is not None:
                 embedded.shutdown()

@@ -103,7 +103,7 @@ class Service:
             **(env or {}),
         }
         self.env.pop("SDM_REDIS_URL", None)
-        self.port = free_port()
+        self.port = 0  # chosen at start, so that servers made before it cannot take it
         self.process: subprocess.Popen[bytes] | None = None
         self.log = data_dir / "service.log"
 
@@ -113,6 +113,7 @@ class Service:
 
     def start(self) -> None:
         self.data_dir.mkdir(parents=True, exist_ok=True)
+        self.port = free_port()
         command = [
             sys.executable,
             "-m",
@@ -162,8 +163,8 @@ class Service:
 
 @contextlib.contextmanager
 def running(server: RedisServer | Service) -> Iterator[None]:
-    server.start()
     try:
+        server.start()
         yield
     finally:
         server.stop()

@@ -24,7 +24,7 @@ def problems(*statuses: int) -> dict[int | str, dict[str, Any]]:
         409: "A policy of that name exists",
         413: "Request body too large",
         422: "Invalid request (the field is named)",
-        503: "Redis unavailable (Retry-After is set; nothing was written)",
+        503: "Redis unavailable (Retry-After is set; retry with the same event_id)",
     }
     return {
         status: {
