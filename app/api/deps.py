@@ -1,4 +1,8 @@
-"""What the routes are given: the store and the decision engine of this process."""
+"""What the routes are given: the store and the decision engine of this process.
+
+Async on purpose: FastAPI runs a plain ``def`` dependency in a thread pool, a costly hop on
+the hot paths.
+"""
 
 from __future__ import annotations
 
@@ -11,17 +15,17 @@ from app.settings import Settings
 from app.store.redis_store import RedisStore
 
 
-def get_store(request: Request) -> RedisStore:
+async def get_store(request: Request) -> RedisStore:
     store: RedisStore = request.app.state.store
     return store
 
 
-def get_engine(request: Request) -> DecisionEngine:
+async def get_engine(request: Request) -> DecisionEngine:
     engine: DecisionEngine = request.app.state.engine
     return engine
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     settings: Settings = request.app.state.settings
     return settings
 
