@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 from collections.abc import AsyncIterator
 
 from fastapi import FastAPI
@@ -49,6 +50,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
         engine = DecisionEngine(store, settings)
         app.state.store, app.state.engine = store, engine
+        # Move everything built at start-up out of the collector's reach: full collections of
+        # this long-lived heap otherwise pause the event loop for ~100 ms (the p99 tail).
+        gc.collect()
+        gc.freeze()
         stop = asyncio.Event()
         sweeper = asyncio.create_task(engine.run_sweeper(stop))
         try:

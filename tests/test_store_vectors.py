@@ -28,6 +28,9 @@ CONFIGS = {
         context_dim=5,
         params={"lam": 0.7},
     ),
+    "linucb-d16": PolicyConfig(  # 256 doubles per A_k: more than one chunk of common.lua
+        name="vec-lin16", algorithm="linucb", arms=("a", "b"), context_dim=16
+    ),
     "linucb-per-arm": PolicyConfig(
         name="vec-lin-arm",
         algorithm="linucb",
@@ -39,7 +42,8 @@ CONFIGS = {
 
 def shared_vectors(config: PolicyConfig, n: int = 200) -> Iterator[tuple[np.ndarray, int, float]]:
     rng = np.random.default_rng(42)
-    shape = (config.n_arms, 5) if config.name == "vec-lin-arm" else (5,)
+    d = config.context_dim or 5
+    shape = (config.n_arms, d) if config.name == "vec-lin-arm" else (d,)
     for _ in range(n):
         yield rng.normal(size=shape), int(rng.integers(config.n_arms)), float(rng.random())
 

@@ -5,18 +5,26 @@
 --   linucb:          A[arm] += x x^T, b[arm] += reward x            (notes §2.2.1, Alg. 3, l. 12-13)
 -- Arrays are stored as little-endian float64 strings in the policy's model hash.
 
+local CHUNK = 200  -- doubles per struct call: fast, and well under the C stack limit
+
 local function unpack_doubles(packed, count)
-  local values, pos = {}, 1
-  for i = 1, count do
-    values[i], pos = struct.unpack('<d', packed, pos)
+  local values, pos, i = {}, 1, 1
+  while i <= count do
+    local n = math.min(CHUNK, count - i + 1)
+    local chunk = {struct.unpack('<' .. string.rep('d', n), packed, pos)}
+    pos = chunk[n + 1]
+    for j = 1, n do values[i + j - 1] = chunk[j] end
+    i = i + n
   end
   return values
 end
 
 local function pack_doubles(values)
-  local parts = {}
-  for i = 1, #values do
-    parts[i] = struct.pack('<d', values[i])
+  local parts, i, count = {}, 1, #values
+  while i <= count do
+    local n = math.min(CHUNK, count - i + 1)
+    parts[#parts + 1] = struct.pack('<' .. string.rep('d', n), unpack(values, i, i + n - 1))
+    i = i + n
   end
   return table.concat(parts)
 end
