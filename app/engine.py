@@ -111,13 +111,13 @@ class DecisionEngine:
         if config.kind == "linucb" and x is not None:
             learned_x = x[decision.arm] if x.ndim == 2 else x
         try:
-            write = await self.store.record_decision(
+            stored = await self.store.record_decision(
                 config, event_id, decision.arm, learned_x, record
             )
         except (RedisConnectionError, RedisTimeoutError):
             raise storage_unavailable(event_id) from None
-        if write.stored_decision is not None:  # this event id was decided before: same answer
-            record = write.stored_decision
+        if stored is not None:  # this event id was decided before: the same answer
+            record = stored
         else:
             metrics.DECISIONS.labels(policy=name, arm=arm).inc()
         return DecideResponse(

@@ -32,25 +32,18 @@ class ProblemError(Exception):
         self.status, self.title, self.detail, self.field = status, title, detail, field
         self.headers, self.extra = headers, extra or {}
 
-
-def problem(
-    status: int,
-    title: str,
-    detail: str,
-    field: str | None = None,
-    headers: dict[str, str] | None = None,
-    extra: dict[str, Any] | None = None,
-) -> JSONResponse:
-    body: dict[str, Any] = {
-        "type": "about:blank",
-        "title": title,
-        "status": status,
-        "detail": detail,
-    }
-    if field is not None:
-        body["field"] = field
-    body.update(extra or {})
-    return JSONResponse(body, status_code=status, media_type=PROBLEM, headers=headers)
+    def response(self) -> JSONResponse:
+        """The problem document of this error."""
+        body: dict[str, Any] = {
+            "type": "about:blank",
+            "title": self.title,
+            "status": self.status,
+            "detail": self.detail,
+        }
+        if self.field is not None:
+            body["field"] = self.field
+        body.update(self.extra)
+        return JSONResponse(body, status_code=self.status, media_type=PROBLEM, headers=self.headers)
 
 
 def storage_unavailable(event_id: str | None = None) -> ProblemError:
@@ -96,27 +89,24 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(ProblemError)
     async def on_problem(request: Request, error: ProblemError) -> JSONResponse:
-        return problem(
-            error.status, error.title, error.detail, error.field, error.headers, error.extra
-        )
+        return error.response()
 
     @app.exception_handler(RequestValidationError)
     async def on_validation(request: Request, error: RequestValidationError) -> JSONResponse:
         first = error.errors()[0]
         field = field_of(first.get("loc", ()))
-        return problem(422, "Invalid request", f"{field}: {first.get('msg', 'invalid')}", field)
+        return bad_input(f"{field}: {first.get('msg', 'invalid')}", field).response()
 
     @app.exception_handler(StarletteHTTPException)
     async def on_http(request: Request, error: StarletteHTTPException) -> JSONResponse:
-        return problem(error.status_code, str(error.detail), str(error.detail))
+        return ProblemError(error.status_code, str(error.detail), str(error.detail)).response()
 
     @app.exception_handler(PolicyNotFoundError)
     async def on_missing_policy(request: Request, error: PolicyNotFoundError) -> JSONResponse:
-        return problem(404, "Policy not found", f"no policy named {error.args[0]!r}", "name")
+        return policy_not_found(error.args[0]).response()
 
     async def on_redis_down(request: Request, error: Exception) -> JSONResponse:
-        unavailable = storage_unavailable()
-        return problem(503, unavailable.title, unavailable.detail, headers=unavailable.headers)
+        return storage_unavailable().response()
 
     for redis_error in (ConnectionError, TimeoutError, BusyLoadingError, OSError):
         app.add_exception_handler(redis_error, on_redis_down)

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import time
 from typing import Any
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app import metrics
+from app.errors import ProblemError
 
 
 class BodySizeLimit:
@@ -24,7 +24,7 @@ class BodySizeLimit:
         headers = dict(scope["headers"])
         length = headers.get(b"content-length")
         if length is not None and int(length) > self.max_bytes:
-            await self.reject(send)
+            await self.reject(scope, receive, send)
             return
         if length is not None or b"chunked" not in headers.get(b"transfer-encoding", b""):
             await self.app(scope, receive, send)
@@ -37,7 +37,7 @@ class BodySizeLimit:
             size += len(chunks[-1])
             more = message.get("more_body", False)
             if size > self.max_bytes:
-                await self.reject(send)
+                await self.reject(scope, receive, send)
                 return
         body: bytes | None = b"".join(chunks)
 
@@ -51,28 +51,11 @@ class BodySizeLimit:
 
         await self.app(scope, replay, send)
 
-    async def reject(self, send: Send) -> None:
+    async def reject(self, scope: Scope, receive: Receive, send: Send) -> None:
         detail = f"the request body exceeds the limit of {self.max_bytes} bytes"
-        body = json.dumps(
-            {
-                "type": "about:blank",
-                "title": "Request body too large",
-                "status": 413,
-                "detail": detail,
-                "field": "body",
-            }
-        ).encode()
-        await send(
-            {
-                "type": "http.response.start",
-                "status": 413,
-                "headers": [
-                    (b"content-type", b"application/problem+json"),
-                    (b"content-length", str(len(body)).encode()),
-                ],
-            }
+        await ProblemError(413, "Request body too large", detail, "body").response()(
+            scope, receive, send
         )
-        await send({"type": "http.response.body", "body": body})
 
 
 class RequestMetrics:

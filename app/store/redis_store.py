@@ -69,6 +69,16 @@ def json_number(value: float) -> str:
     return repr(float(value))
 
 
+def initial_arrays(config: PolicyConfig) -> tuple[bytes, bytes, bytes]:
+    """Packed zeros for n and s, and LinUCB's initial A_k and b_k (empty for other kinds),
+    taken from a fresh sdm_core policy so the store starts where the library does."""
+    zeros = pack(np.zeros(config.n_arms))
+    if config.kind != "linucb":
+        return zeros, b"", b""
+    initial = state_arrays(config.new_policy())
+    return zeros, pack(initial["A"][0]), pack(initial["b"][0])
+
+
 class PolicyKeys:
     """The Redis keys of one policy."""
 
@@ -92,14 +102,6 @@ class LearnedModel:
     version: int
     epoch: str
     arrays: dict[str, np.ndarray]
-
-
-@dataclass(frozen=True)
-class DecisionWrite:
-    """What recording a decision found: a new event, or the decision already stored for it."""
-
-    version: int | None
-    stored_decision: dict[str, Any] | None
 
 
 class PolicyNotFoundError(LookupError):
@@ -144,10 +146,7 @@ class RedisStore:
     async def create_policy(self, config: PolicyConfig) -> bool:
         """Store a new policy with its initial model; ``False`` if the name is taken."""
         keys = PolicyKeys(config.name)
-        initial = state_arrays(config.new_policy())
-        d = config.context_dim or 0
-        A0 = pack(initial["A"][0]) if config.kind == "linucb" else b""
-        b0 = pack(initial["b"][0]) if config.kind == "linucb" else b""
+        zeros, A0, b0 = initial_arrays(config)
         await self.client.sadd(POLICY_INDEX, config.name)  # first, so no policy is unindexed
         created = await self._create(
             keys=[keys.config, keys.model, keys.counters],
@@ -155,9 +154,9 @@ class RedisStore:
                 config.to_json(),
                 config.kind,
                 config.n_arms,
-                d,
+                config.context_dim or 0,
                 uuid.uuid4().hex,
-                pack(np.zeros(config.n_arms)),
+                zeros,
                 A0,
                 b0,
             ],
@@ -184,17 +183,9 @@ class RedisStore:
     async def reset_policy(self, config: PolicyConfig) -> int:
         """Back to the initial model; returns the new version."""
         keys = PolicyKeys(config.name)
-        initial = state_arrays(config.new_policy())
-        linucb = config.kind == "linucb"
         version = await self._reset(
             keys=[keys.model, keys.pending, keys.counters, keys.log],
-            args=[
-                uuid.uuid4().hex,
-                pack(np.zeros(config.n_arms)),
-                pack(initial["A"][0]) if linucb else b"",
-                pack(initial["b"][0]) if linucb else b"",
-                self.log_cap,
-            ],
+            args=[uuid.uuid4().hex, *initial_arrays(config), self.log_cap],
         )
         if int(version) < 0:
             raise PolicyNotFoundError(config.name)
@@ -239,8 +230,11 @@ class RedisStore:
         arm: int,
         x: np.ndarray | None,
         decision: dict[str, Any],
-    ) -> DecisionWrite:
-        """Store the event, its deadline and its log entry in one atomic step."""
+    ) -> dict[str, Any] | None:
+        """Store the event, its deadline and its log entry in one atomic step.
+
+        Returns ``None`` for a new event, or the decision already stored under ``event_id``.
+        """
         keys = PolicyKeys(config.name)
         wait_ms = int(config.reward_wait_seconds * 1000)
         result = await self._decide(
@@ -259,8 +253,9 @@ class RedisStore:
         if outcome == "missing":
             raise PolicyNotFoundError(config.name)
         if outcome == "exists":
-            return DecisionWrite(version=None, stored_decision=json.loads(result[1]))
-        return DecisionWrite(version=int(result[1]), stored_decision=None)
+            stored: dict[str, Any] = json.loads(result[1])
+            return stored
+        return None
 
     async def record_reward(
         self, name: str, event_id: str, reward: float

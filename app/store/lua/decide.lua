@@ -1,7 +1,7 @@
 -- Record one decision: the event (for its reward), its deadline, and its log entry.
 -- KEYS: model, event, pending, log, counters
 -- ARGV: event_id, arm index, packed context, reward wait ms, event ttl ms, decision JSON, log cap
--- Returns {'ok', version}, {'exists', stored decision JSON} (same event id again), or {'missing'}.
+-- Returns {'ok'}, {'exists', stored decision JSON} (same event id again), or {'missing'}.
 if redis.call('EXISTS', KEYS[1]) == 0 then
   return {'missing'}
 end
@@ -17,4 +17,4 @@ redis.call('ZADD', KEYS[3], deadline, ARGV[1])
 redis.call('XADD', KEYS[4], 'MAXLEN', '~', ARGV[7], '*', 'type', 'decision', 'data', ARGV[6])
 redis.call('HINCRBY', KEYS[5], 'decisions', 1)
 redis.call('HINCRBY', KEYS[5], 'decisions:' .. ARGV[2], 1)
-return {'ok', redis.call('HGET', KEYS[1], 'version')}
+return {'ok'}
