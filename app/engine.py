@@ -53,6 +53,7 @@ class CachedPolicy:
     policy: BanditPolicy
     version: int
     epoch: str
+    revision: int
     checked_at: float
 
 
@@ -70,19 +71,18 @@ class DecisionEngine:
             if now - cached.checked_at < self.settings.model_refresh_seconds:
                 return cached
             current = await self.store.model_version(name)
-            if current == (cached.version, cached.epoch):
+            if current == (cached.version, cached.epoch, cached.revision):
                 cached.checked_at = now
                 return cached
-            if current is None or current[1] != cached.epoch:
-                cached = None  # deleted, reset or re-created: read the configuration again
+            if current is None or current[1:] != (cached.epoch, cached.revision):
+                cached = None  # deleted, reset, re-created or new settings: read them again
         config = cached.config if cached is not None else await self.store.get_config(name)
         model = None if config is None else await self.store.load_model(config)
         if config is None or model is None:
             self.cache.pop(name, None)
             raise PolicyNotFoundError(name)
-        fresh = CachedPolicy(
-            config, config.policy_from_arrays(model.arrays), model.version, model.epoch, now
-        )
+        policy = config.policy_from_arrays(model.arrays)
+        fresh = CachedPolicy(config, policy, model.version, model.epoch, model.revision, now)
         self.cache[name] = fresh
         return fresh
 
@@ -168,7 +168,7 @@ class DecisionEngine:
         bernoulli = isinstance(policy, ThompsonSampling) and policy.likelihood == "bernoulli"
         if bernoulli and not 0.0 <= reward <= 1.0:
             raise bad_input("bernoulli Thompson sampling learns rewards in [0, 1]", "reward")
-        status, arm = await self.store.record_reward(config.name, event_id, reward)
+        status, arm = await self.store.record_reward(config, event_id, reward)
         arm_name = "" if arm is None else config.arms[arm]
         metrics.REWARDS.labels(policy=name, arm=arm_name, status=status).inc()
         if status == "unknown":

@@ -21,6 +21,8 @@ from sdm_core.policies import make_policy
 #: How a reward changes the learned state: counts and sums only, LinUCB's A_k and b_k too, or a
 #: Q-learning step on the table of a session's states.
 Kind = Literal["counts", "linucb", "qlearning"]
+#: How several rewards for one decision combine: the first one counts, or all within the wait.
+Aggregation = Literal["earliest", "sum"]
 
 
 @dataclass(frozen=True)
@@ -36,13 +38,21 @@ class PolicyConfig:
     exploration: float = 0.0
     reward_wait_seconds: float = 600.0
     default_reward: float = 0.0
+    reward_aggregation: Aggregation = "earliest"
     created_at: float = 0.0
+    #: Settings kept for the Personalizer surface that sdm does not act on (app/personalizer).
+    personalizer: dict[str, Any] | None = None
 
     @property
     def kind(self) -> Kind:
         if self.algorithm in ("linucb", "qlearning"):
             return self.algorithm  # type: ignore[return-value]
         return "counts"
+
+    @property
+    def shared_model(self) -> bool:
+        """LinUCB with one ridge regression for all arms (contexts carry action features)."""
+        return bool(self.params.get("shared_model", False))
 
     @property
     def n_arms(self) -> int:

@@ -18,8 +18,9 @@ constant feature (``"bias": 1``) for an intercept.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from functools import cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,3 +44,84 @@ def hash_features(features: Mapping[str, FeatureValue], dim: int) -> NDArray[np.
     for index, value in hashed.items():
         vector[index] = value
     return vector
+
+
+#: Personalizer-style features: a list of JSON objects, nested objects being namespaces.
+FeatureObjects = Sequence[Mapping[str, Any]]
+
+
+def flatten_features(objects: FeatureObjects | None, prefix: str = "") -> dict[str, float]:
+    """Personalizer's feature lists as one flat dict of numeric tokens.
+
+    A nested object's keys are joined with dots (``{"user": {"tier": "gold"}}`` is the token
+    ``user.tier``); a string is one-hot (``user.tier=gold`` with value 1), as Personalizer
+    documents for string features; a number or boolean is its value (false is 0); a list is each
+    of its items under ``name[i]`` for numbers and one-hot ``name=value`` for strings; ``null``
+    is no feature. A token given twice adds up.
+
+    >>> flatten_features([{"user": {"tier": "gold", "visits": 3}}, {"mobile": True}])
+    {'user.tier=gold': 1.0, 'user.visits': 3.0, 'mobile': 1.0}
+    """
+    tokens: dict[str, float] = {}
+
+    def add(name: str, value: object) -> None:
+        if value is None:
+            return
+        if isinstance(value, Mapping):
+            for key, inner in value.items():
+                add(f"{name}.{key}" if name else str(key), inner)
+        elif isinstance(value, str):
+            token = f"{name}={value}"
+            tokens[token] = tokens.get(token, 0.0) + 1.0
+        elif isinstance(value, bool | int | float):
+            number = float(value)
+            if not np.isfinite(number):
+                raise ValueError(f"feature {name!r} is not a finite number: {value!r}")
+            tokens[name] = tokens.get(name, 0.0) + number
+        elif isinstance(value, list | tuple):
+            for i, item in enumerate(value):
+                add(name if isinstance(item, str) else f"{name}[{i}]", item)
+        else:
+            raise ValueError(f"feature {name!r} has a value of type {type(value).__name__}")
+
+    for item in objects or ():
+        if not isinstance(item, Mapping):
+            raise ValueError(f"features must be JSON objects, got {type(item).__name__}")
+        add(prefix, item)
+    return tokens
+
+
+def action_contexts(
+    context: FeatureObjects | None,
+    actions: Sequence[tuple[str, FeatureObjects | None]],
+    dim: int,
+    slot: FeatureObjects | None = None,
+) -> NDArray[np.float64]:
+    """The vectors ``x_{t,k}`` of LinUCB with action features (notes §2.2.1), one row per action.
+
+    Row ``k`` hashes (see :func:`hash_features`) a constant ``bias``, the shared context's
+    tokens, action ``k``'s tokens and its id (``action=<id>``), and every product of a context
+    token with an action token (``c^a``), as Personalizer crosses every pair of namespaces by
+    default. A multi-slot decision adds the slot's tokens and their products with the action's,
+    so a page position can favour some kinds of action. ``actions`` are ``(id, features)``
+    pairs; the result has shape ``(len(actions), dim)``.
+
+    >>> X = action_contexts([{"device": "mobile"}], [("news", [{"topic": "news"}]),
+    ...     ("sport", [{"topic": "sport"}])], 64)
+    >>> X.shape, bool((X[0] != X[1]).any())
+    ((2, 64), True)
+    """
+    context_tokens = flatten_features(context)
+    slot_tokens = flatten_features(slot, "slot")
+    shared = {"bias": 1.0, **context_tokens, **slot_tokens}
+    rows = np.zeros((len(actions), dim))
+    for k, (action_id, features) in enumerate(actions):
+        own = flatten_features(features, "action")
+        own[f"action.id={action_id}"] = 1.0
+        tokens = {**shared, **own}
+        for first in (context_tokens, slot_tokens):
+            for name, value in first.items():
+                for other, weight in own.items():
+                    tokens[f"{name}^{other}"] = value * weight
+        rows[k] = hash_features(tokens, dim)
+    return rows

@@ -28,6 +28,10 @@ CASES = {
     "linucb-per-arm": Case(
         lambda e: make_policy("linucb", n_arms=K, context_dim=D, exploration=e), (K, D)
     ),
+    "linucb-shared-model": Case(
+        lambda e: make_policy("linucb", n_arms=K, context_dim=D, shared_model=True, exploration=e),
+        (K, D),
+    ),
     "epsilon_greedy": Case(
         lambda e: make_policy("epsilon_greedy", n_arms=K, epsilon=0.1, exploration=e), None
     ),

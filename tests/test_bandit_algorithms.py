@@ -54,6 +54,34 @@ def test_linucb_per_arm_contexts_learn_from_the_played_arms_row() -> None:
     np.testing.assert_allclose(policy.upper_bounds(contexts), [0.0, 1.0])
 
 
+@settings(max_examples=100, deadline=None)
+@given(steps=steps, lam=st.floats(0.1, 10.0))
+def test_shared_model_linucb_is_one_ridge_regression_over_every_played_row(
+    steps: list[tuple[int, np.ndarray, float]], lam: float
+) -> None:
+    """With shared_model, every arm's played row x_{t,a} feeds one Eq. 5 solution."""
+    policy = LinUCB(n_arms=K, context_dim=D, lam=lam, shared_model=True)
+    for arm, x, reward in steps:
+        rows = np.tile(x, (K, 1)) * (1.0 + np.arange(K))[:, None]  # x_{t,k} = (k + 1) x
+        policy.update(rows, arm, reward)
+    played = [x * (1.0 + arm) for arm, x, _ in steps]
+    expected = ridge_solution(played, [r for _, _, r in steps], lam)
+    assert policy.theta.shape == (1, D)
+    np.testing.assert_allclose(policy.theta[0], expected, rtol=0, atol=1e-8)
+
+
+def test_shared_model_linucb_carries_what_it_learned_to_an_arm_never_played() -> None:
+    """An action's features, not its index, earn it its score: arm 2 was never played, but it
+    has the feature that paid on arm 0, so it outranks arm 1."""
+    policy = LinUCB(n_arms=3, context_dim=2, alpha=0.0, shared_model=True)
+    rows = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0]])
+    for _ in range(20):
+        policy.update(rows, 0, 1.0)
+        policy.update(rows, 1, 0.0)
+    bounds = policy.upper_bounds(rows)
+    assert bounds[2] == pytest.approx(bounds[0]) and bounds[2] > bounds[1] + 0.5
+
+
 def test_linucb_upper_bound_is_mean_plus_alpha_width() -> None:
     rng = np.random.default_rng(0)
     policy = LinUCB(n_arms=K, context_dim=D, delta=0.1)

@@ -29,6 +29,7 @@ import numpy as np
 import pytest
 import redis
 
+from app.policy_config import PolicyConfig
 from app.store.redis_store import POLICY_INDEX, PolicyKeys, RedisStore, load_script, unpack
 from loadtests.processes import free_port
 from sdm_core.bandits import LinUCB
@@ -332,7 +333,7 @@ def test_an_unreachable_cluster_is_a_connection_error() -> None:
             with pytest.raises(redis.ConnectionError):
                 await store.ping()
             with pytest.raises(redis.ConnectionError):
-                await store.record_reward("landing", "e1", 1.0)
+                await store.record_reward(PolicyConfig("landing", "ucb", ("a", "b")), "e1", 1.0)
         finally:
             await store.close()
 

@@ -39,13 +39,29 @@ CONFIGS = {
         arms=("a", "b", "c"),
         context_dim=5,
     ),
+    "linucb-shared-model": PolicyConfig(  # one (A, b) for all arms, as the Personalizer routes
+        name="vec-lin-shared",
+        algorithm="linucb",
+        arms=("a", "b", "c"),
+        context_dim=6,
+        params={"shared_model": True},
+    ),
+    "linucb-summed-rewards": PolicyConfig(  # each reward arrives in two halves, learned at the end
+        name="vec-lin-sum",
+        algorithm="linucb",
+        arms=("a", "b"),
+        context_dim=4,
+        reward_aggregation="sum",
+        default_reward=-0.5,
+    ),
 }
+PER_ARM = ("vec-lin-arm", "vec-lin-shared")
 
 
 def shared_vectors(config: PolicyConfig, n: int = 200) -> Iterator[tuple[np.ndarray, int, float]]:
     rng = np.random.default_rng(42)
     d = config.context_dim or 5
-    shape = (config.n_arms, d) if config.name == "vec-lin-arm" else (d,)
+    shape = (config.n_arms, d) if config.name in PER_ARM else (d,)
     for _ in range(n):
         yield rng.normal(size=shape), int(rng.integers(config.n_arms)), float(rng.random())
 
@@ -79,22 +95,27 @@ async def check_update_paths(config: PolicyConfig, url: str) -> None:
         await store.record_decision(config, f"e{i}", arm, stored_x, {"event_id": f"e{i}"})
         if i % 4 == 3:  # every fourth decision gets no reward: the default reward path
             continue
-        status, _ = await store.record_reward(config.name, f"e{i}", reward)
-        assert status == "accepted"
-        reference.update(x, arm, reward)
-        n[arm] += 1
-        s[arm] += reward
-    # Make the unrewarded decisions due now, in decision order, as if their wait were over.
+        summed = config.reward_aggregation == "sum"
+        for part in (reward / 2, reward / 2) if summed else (reward,):  # halves add up exactly
+            status, _ = await store.record_reward(config, f"e{i}", part)
+            assert status == "accepted"
+        if not summed:
+            reference.update(x, arm, reward)
+            n[arm] += 1
+            s[arm] += reward
+    # Make the pending decisions due now, in decision order, as if their wait were over: the
+    # unrewarded ones learn the default reward, summed ones the sum of their rewards.
     key = f"sdm:{{{config.name}}}:pending"
     pending = [raw(p) for p in await store.client.zrange(key, 0, -1)]
     await store.client.zadd(key, {p: int(p[1:]) for p in pending})
     applied, _ = await store.apply_default_rewards(config, batch=1000)
-    assert applied == len(pending) == 50
-    for i, (x, arm, _) in enumerate(shared_vectors(config)):
-        if i % 4 == 3:
-            reference.update(x, arm, config.default_reward)
+    assert applied == 50
+    for i, (x, arm, reward) in enumerate(shared_vectors(config)):
+        if i % 4 == 3 or config.reward_aggregation == "sum":
+            learned = config.default_reward if i % 4 == 3 else reward
+            reference.update(x, arm, learned)
             n[arm] += 1
-            s[arm] += config.default_reward
+            s[arm] += learned
 
     model = await store.load_model(config)
     assert model is not None and model.version == 200

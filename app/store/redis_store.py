@@ -4,13 +4,17 @@ Keys of one policy share the hash tag ``{name}``, so each Lua script touches a s
 Cluster slot::
 
     sdm:{name}:config     string  the PolicyConfig as JSON
-    sdm:{name}:model      hash    version, epoch, kind, K, d, n, s (+ A:<k>, b:<k> for LinUCB;
-                                  Q:<s>, N:<s>, gamma, alpha, alpha_decay for Q-learning)
+    sdm:{name}:model      hash    version, epoch, revision (of the config), kind, K, d, n, s
+                                  (+ shared, A:<k>, b:<k> for LinUCB, only A:0, b:0 when its
+                                  model is shared; Q:<s>, N:<s>, gamma, alpha, alpha_decay for
+                                  Q-learning)
     sdm:{name}:counters   hash    decisions, decisions:<k>, accepted, duplicate, late, unknown,
                                   defaulted
     sdm:{name}:pending    zset    event ids awaiting a reward, scored by their deadline (ms)
     sdm:{name}:ev:<id>    hash    one decision: arm, packed context (or state id and session
-                                  key), deadline, epoch, state, the decision as JSON; expires
+                                  key), deadline, epoch, state (pending, inactive until
+                                  activated, rewarded, defaulted), the summed reward (reward
+                                  aggregation 'sum'), the decision as JSON; expires
                                   after the reward wait plus the retention time
     sdm:{name}:session:<id> hash  one session (Q-learning): status, pending event, expected
                                   state, steps, return, epoch; expires like its last event
@@ -57,7 +61,8 @@ from app.policy_config import PolicyConfig, state_arrays
 
 LUA_DIR = Path(__file__).parent / "lua"
 POLICY_INDEX = "sdm:policies"
-RewardStatus = Literal["accepted", "duplicate", "late"]
+RewardStatus = Literal["accepted", "duplicate", "late", "inactive"]
+ActivateStatus = Literal["activated", "active", "unknown"]
 
 
 def load_script(name: str) -> str:
@@ -98,7 +103,8 @@ def initial_fields(config: PolicyConfig) -> list[bytes | str]:
     policy = config.new_policy()
     initial = state_arrays(policy)
     if config.kind == "linucb":
-        for k in range(K):
+        fields += ["shared", "1" if config.shared_model else "0"]
+        for k in range(len(initial["A"])):
             fields += [f"A:{k}", pack(initial["A"][k]), f"b:{k}", pack(initial["b"][k])]
     if config.kind == "qlearning":
         for name in ("gamma", "alpha", "alpha_decay"):
@@ -134,6 +140,7 @@ class LearnedModel:
 
     version: int
     epoch: str
+    revision: int
     arrays: dict[str, np.ndarray]
 
 
@@ -181,6 +188,7 @@ class RedisStore:
         self._decide = client.register_script(load_script("decide"))
         self._reward = client.register_script(load_script("reward"))
         self._expire = client.register_script(load_script("expire"))
+        self._activate = client.register_script(load_script("activate"))
         self._step_decide = client.register_script(load_script("step_decide"))
         self._step_reward = client.register_script(load_script("step_reward"))
 
@@ -243,6 +251,17 @@ class RedisStore:
         )
         return bool(created)
 
+    async def update_config(self, config: PolicyConfig) -> None:
+        """Replace the settings of an existing policy; every process rereads them at its next
+        model refresh (the model's ``revision`` moves)."""
+        keys = PolicyKeys(config.name)
+        async with self.client.pipeline(transaction=True) as pipe:
+            pipe.set(keys.config, config.to_json(), xx=True)
+            pipe.hincrby(keys.model, "revision", 1)
+            updated, _ = await pipe.execute()
+        if not updated:
+            raise PolicyNotFoundError(config.name)
+
     async def get_config(self, name: str) -> PolicyConfig | None:
         text = await self.client.get(PolicyKeys(name).config)
         return None if text is None else PolicyConfig.from_json(text)
@@ -273,10 +292,15 @@ class RedisStore:
 
     # -- the learned model ---------------------------------------------------------------------
 
-    async def model_version(self, name: str) -> tuple[int, str] | None:
-        """The model's (version, epoch); a new epoch means a reset or a re-created policy."""
-        version, epoch = await self.client.hmget(PolicyKeys(name).model, ["version", "epoch"])
-        return None if version is None else (int(version), text(epoch))
+    async def model_version(self, name: str) -> tuple[int, str, int] | None:
+        """The model's (version, epoch, revision): a new epoch means a reset or a re-created
+        policy, a new revision changed settings (:meth:`update_config`)."""
+        version, epoch, revision = await self.client.hmget(
+            PolicyKeys(name).model, ["version", "epoch", "revision"]
+        )
+        if version is None:
+            return None
+        return int(version), text(epoch), int(revision or 0)
 
     async def arm_statistics(self, config: PolicyConfig) -> tuple[int, np.ndarray, np.ndarray]:
         """(version, n, s): the model version and the learned count and reward sum per arm."""
@@ -295,14 +319,18 @@ class RedisStore:
         K, d = config.n_arms, config.context_dim or 0
         arrays = {"n": unpack(fields[b"n"], (K,)), "s": unpack(fields[b"s"], (K,))}
         if config.kind == "linucb":
-            arrays["A"] = np.stack([unpack(fields[f"A:{k}".encode()], (d, d)) for k in range(K)])
-            arrays["b"] = np.stack([unpack(fields[f"b:{k}".encode()], (d,)) for k in range(K)])
+            models = range(1 if config.shared_model else K)
+            arrays["A"] = np.stack([unpack(fields[f"A:{k}".encode()], (d, d)) for k in models])
+            arrays["b"] = np.stack([unpack(fields[f"b:{k}".encode()], (d,)) for k in models])
         if config.kind == "qlearning":
             states = range(config.n_states or 0)
             arrays["Q"] = np.stack([unpack(fields[f"Q:{s}".encode()], (K,)) for s in states])
             arrays["visits"] = np.stack([unpack(fields[f"N:{s}".encode()], (K,)) for s in states])
         return LearnedModel(
-            version=int(fields[b"version"]), epoch=text(fields[b"epoch"]), arrays=arrays
+            version=int(fields[b"version"]),
+            epoch=text(fields[b"epoch"]),
+            revision=int(fields.get(b"revision", b"0")),
+            arrays=arrays,
         )
 
     # -- decisions and rewards -----------------------------------------------------------------
@@ -314,8 +342,10 @@ class RedisStore:
         arm: int,
         x: np.ndarray | None,
         decision: dict[str, Any],
+        deferred: bool = False,
     ) -> dict[str, Any] | None:
-        """Store the event, its deadline and its log entry in one atomic step.
+        """Store the event, its deadline and its log entry in one atomic step; a ``deferred``
+        event awaits no reward until :meth:`activate`.
 
         Returns ``None`` for a new event, or the decision already stored under ``event_id``.
         """
@@ -331,6 +361,7 @@ class RedisStore:
                 wait_ms + self.retention_ms,
                 json.dumps(decision, allow_nan=False),
                 self.log_cap,
+                "1" if deferred else "0",
             ],
         )
         outcome = result[0].decode()
@@ -342,16 +373,24 @@ class RedisStore:
         return None
 
     async def record_reward(
-        self, name: str, event_id: str, reward: float
+        self, config: PolicyConfig, event_id: str, reward: float
     ) -> tuple[RewardStatus | Literal["unknown"], int | None]:
-        """Join ``reward`` to its event; learn it if it is the first within the reward wait.
+        """Join ``reward`` to its event; learn it if it is the first within the reward wait
+        (or, with reward aggregation ``sum``, add it to the rewards learned at the deadline).
 
         Returns the outcome and, unless the event is unknown, the index of its arm.
         """
+        name = config.name
         keys = PolicyKeys(name)
         result = await self._reward(
             keys=[keys.model, keys.event(event_id), keys.pending, keys.log, keys.counters],
-            args=[event_id, json_number(reward), self.log_cap, json.dumps(event_id)],
+            args=[
+                event_id,
+                json_number(reward),
+                self.log_cap,
+                json.dumps(event_id),
+                config.reward_aggregation,
+            ],
         )
         status: RewardStatus | Literal["unknown", "missing"] = text(result[0])  # type: ignore[assignment]
         if status == "missing":
@@ -359,6 +398,20 @@ class RedisStore:
         if status == "unknown":
             return "unknown", None
         return status, int(result[2])
+
+    async def activate(self, config: PolicyConfig, event_id: str) -> ActivateStatus:
+        """Start the reward wait of a decision made with deferred activation."""
+        keys = PolicyKeys(config.name)
+        wait_ms = int(config.reward_wait_seconds * 1000)
+        status = text(
+            await self._activate(
+                keys=[keys.model, keys.event(event_id), keys.pending, keys.counters],
+                args=[event_id, wait_ms, wait_ms + self.retention_ms],
+            )
+        )
+        if status == "missing":
+            raise PolicyNotFoundError(config.name)
+        return status  # type: ignore[return-value]
 
     async def record_step(
         self,

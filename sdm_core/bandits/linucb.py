@@ -11,8 +11,14 @@ the arm with the highest upper confidence bound (Algorithm 3, line 11)::
     alpha = 1 + sqrt(log(2 / delta) / 2).
 
 The context is either one vector ``x_t`` shared by all arms, shape ``(d,)``, or one vector per arm
-``x_{t,k}``, shape ``(K, d)``. All arms are scored in one NumPy expression, and ``A_k^-1`` and
-``theta_k`` are kept current by the Sherman-Morrison identity, so no step inverts a matrix.
+``x_{t,k}``, shape ``(K, d)``. With ``shared_model=True`` all arms share one ridge regression
+``(A, b)``: Li et al.'s reading of ``x_{t,k}``, whose features describe the action as well as the
+user (notes §2.2.1), so what is learned about one action's features carries over to every
+action that has them, including actions never played (the Personalizer surface of the service
+uses this, with actions that change from request to request).
+
+All arms are scored in one NumPy expression, and ``A_k^-1`` and ``theta_k`` are kept current
+by the Sherman-Morrison identity, so no step inverts a matrix.
 Offline evaluation scores a whole chunk of logged contexts, ``(n, d)`` or ``(n, K, d)``, in one
 pass (:meth:`LinUCB.batch_probabilities`).
 ``A`` and ``b`` are the serialized state (additive, so several processes can add to them);
@@ -53,6 +59,8 @@ class LinUCB(BanditPolicy):
         lam: ridge regularization ``lambda``; ``A_k`` starts at ``lam * I``.
         delta: confidence level in (0, 1) that sets ``alpha``.
         alpha: the exploration weight itself, overriding ``delta``.
+        shared_model: one ``(A, b)`` for all arms instead of one per arm; needs per-arm
+            contexts ``(K, d)``.
         exploration: uniform mixing rate (see :mod:`sdm_core.bandits.base`).
 
     Example:
@@ -70,6 +78,7 @@ class LinUCB(BanditPolicy):
     lam: float = 1.0
     delta: float = 0.05
     alpha: float | None = None
+    shared_model: bool = False
     A: FloatArray = field(init=False)
     b: FloatArray = field(init=False)
     A_inv: FloatArray = field(init=False, repr=False)
@@ -88,8 +97,9 @@ class LinUCB(BanditPolicy):
         if self.alpha < 0.0:
             raise ValueError(f"alpha must be non-negative, got {self.alpha}")
         identity = np.eye(self.context_dim)
-        self.A = np.tile(self.lam * identity, (self.n_arms, 1, 1))  # line 5
-        self.b = np.zeros((self.n_arms, self.context_dim))  # line 6
+        models = 1 if self.shared_model else self.n_arms
+        self.A = np.tile(self.lam * identity, (models, 1, 1))  # line 5
+        self.b = np.zeros((models, self.context_dim))  # line 6
         self.refresh_derived()
 
     def refresh_derived(self) -> None:
@@ -100,16 +110,25 @@ class LinUCB(BanditPolicy):
         if context is None:
             raise ValueError("LinUCB needs a context")
         x = as_finite_vector(context, "context")
-        if x.shape != (self.context_dim,) and x.shape != (self.n_arms, self.context_dim):
-            d, k = self.context_dim, self.n_arms
+        d, k = self.context_dim, self.n_arms
+        if x.shape != (d,) and x.shape != (k, d):
             raise ValueError(
                 f"context must have shape ({d},) or ({k}, {d}) (one row per arm), got {x.shape}"
             )
         return x
 
+    def model_of(self, arm: int) -> int:
+        """The index of the ridge regression ``(A, b)`` that arm ``arm`` learns into."""
+        return 0 if self.shared_model else arm
+
     def upper_bounds(self, x: FloatArray) -> FloatArray:
         """``theta_k^T x_{t,k} + alpha sqrt(x_{t,k}^T A_k^-1 x_{t,k})`` for every arm at once."""
-        if x.ndim == 1:  # one context shared by all arms
+        if self.shared_model:  # row k is x_{t,k}, one model for all
+            if x.ndim == 1:
+                raise ValueError("a shared model needs one context row per arm")
+            A_inv_x = x @ self.A_inv[0]
+            mean = x @ self.theta[0]
+        elif x.ndim == 1:  # one context shared by all arms
             A_inv_x = self.A_inv @ x
             mean = self.theta @ x
         else:  # row k is x_{t,k}
@@ -126,8 +145,9 @@ class LinUCB(BanditPolicy):
         bounds = np.empty((len(X), self.n_arms))
         for k in range(self.n_arms):  # K products (n, d) x (d, d); A_k^-1 is symmetric
             x = X if X.ndim == 2 else X[:, k]  # x_{t,k} of every event t
-            width = np.sqrt(np.maximum(np.einsum("ti,ti->t", x @ self.A_inv[k], x), 0.0))
-            bounds[:, k] = x @ self.theta[k] + self.alpha * width
+            m = self.model_of(k)
+            width = np.sqrt(np.maximum(np.einsum("ti,ti->t", x @ self.A_inv[m], x), 0.0))
+            bounds[:, k] = x @ self.theta[m] + self.alpha * width
         return bounds
 
     def policy_probabilities(
@@ -143,6 +163,8 @@ class LinUCB(BanditPolicy):
             raise ValueError("LinUCB needs a context for every event; these events have none")
         X = as_finite_vector(contexts, "contexts")
         d, k = self.context_dim, self.n_arms
+        if self.shared_model and X.shape[1:] != (k, d):
+            raise ValueError(f"each event's context must have shape ({k}, {d}), got {X.shape[1:]}")
         if X.shape[1:] != (d,) and X.shape[1:] != (k, d):
             raise ValueError(
                 f"each event's context must have shape ({d},) or ({k}, {d}) (one row per arm), "
@@ -159,9 +181,10 @@ class LinUCB(BanditPolicy):
         x = self.check_context(context)
         if x.ndim == 2:
             x = x[arm]
-        A, b, A_inv = self.A[arm], self.b[arm], self.A_inv[arm]  # views of the played arm
+        m = self.model_of(arm)
+        A, b, A_inv = self.A[m], self.b[m], self.A_inv[m]  # views of the played arm's model
         A += x[:, None] * x  # line 12
         b += reward * x  # line 13
         A_inv_x = A_inv @ x  # Sherman-Morrison: (A + x x^T)^-1 from A^-1, no inversion
         A_inv -= (A_inv_x[:, None] * A_inv_x) / (1.0 + x @ A_inv_x)
-        self.theta[arm] = A_inv @ b
+        self.theta[m] = A_inv @ b

@@ -4,6 +4,7 @@
 -- (same float64 operations in the same order, so the results are equal):
 --   every algorithm: n[arm] += 1, s[arm] += reward                  (sdm_core.bandits.counting)
 --   linucb:          A[arm] += x x^T, b[arm] += reward x            (notes §2.2.1, Alg. 3, l. 12-13)
+--                    (with a shared model, 'shared' = '1': A[0] and b[0] for every arm)
 --   qlearning:       Q(s,a) += alpha_t (r + gamma max_a' Q(s',a') - Q(s,a))   (notes §9.2.1, Eq. 42)
 -- Arrays are stored as little-endian float64 strings in the policy's model hash.
 
@@ -45,13 +46,15 @@ local function count_reward(model_key, K, arm, reward)
 end
 
 local function learn(model_key, arm, reward, x_packed)
-  local meta = redis.call('HMGET', model_key, 'kind', 'K', 'd')
+  local meta = redis.call('HMGET', model_key, 'kind', 'K', 'd', 'shared')
   local kind, K, d = meta[1], tonumber(meta[2]), tonumber(meta[3])
   count_reward(model_key, K, arm, reward)
   if kind == 'linucb' then
+    local model = arm
+    if meta[4] == '1' then model = 0 end
     local x = unpack_doubles(x_packed, d)
-    local A = unpack_doubles(redis.call('HGET', model_key, 'A:' .. arm), d * d)
-    local b = unpack_doubles(redis.call('HGET', model_key, 'b:' .. arm), d)
+    local A = unpack_doubles(redis.call('HGET', model_key, 'A:' .. model), d * d)
+    local b = unpack_doubles(redis.call('HGET', model_key, 'b:' .. model), d)
     for i = 1, d do
       local xi, row = x[i], (i - 1) * d
       for j = 1, d do
@@ -59,7 +62,7 @@ local function learn(model_key, arm, reward, x_packed)
       end
       b[i] = b[i] + reward * xi
     end
-    redis.call('HSET', model_key, 'A:' .. arm, pack_doubles(A), 'b:' .. arm, pack_doubles(b))
+    redis.call('HSET', model_key, 'A:' .. model, pack_doubles(A), 'b:' .. model, pack_doubles(b))
   end
   return redis.call('HINCRBY', model_key, 'version', 1)
 end

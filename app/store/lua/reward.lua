@@ -1,8 +1,10 @@
 -- Join a reward to its decision and learn it at most once, only within the reward wait.
 -- KEYS: model, event, pending, log, counters
--- ARGV: event_id, reward (a JSON number), log cap, event_id as a JSON string
--- Returns {status, version, arm} with status accepted | duplicate | late, or {'unknown'},
--- {'missing'}.
+-- ARGV: event_id, reward (a JSON number), log cap, event_id as a JSON string, aggregation:
+--       'earliest' (the first reward is learned at once, later ones are duplicates) or 'sum'
+--       (every reward within the wait is added up; expire.lua learns the sum at the deadline)
+-- Returns {status, version, arm} with status accepted | duplicate | late | inactive (a deferred
+-- decision not activated: ignored), or {'unknown'}, {'missing'}.
 if redis.call('EXISTS', KEYS[1]) == 0 then
   return {'missing'}
 end
@@ -13,10 +15,15 @@ if not event[1] or event[3] ~= redis.call('HGET', KEYS[1], 'epoch') then
 end
 local now = now_ms()
 local status
-if event[1] == 'rewarded' then
+if event[1] == 'inactive' then
+  status = 'inactive'
+elseif event[1] == 'rewarded' then
   status = 'duplicate'
 elseif event[1] == 'defaulted' or now > tonumber(event[2]) then
   status = 'late'
+elseif ARGV[5] == 'sum' then
+  status = 'accepted'
+  redis.call('HINCRBYFLOAT', KEYS[2], 'sum', ARGV[2])
 else
   status = 'accepted'
   learn(KEYS[1], tonumber(event[4]), tonumber(ARGV[2]), event[5])
@@ -24,5 +31,7 @@ else
   redis.call('ZREM', KEYS[3], ARGV[1])
 end
 redis.call('HINCRBY', KEYS[5], status, 1)
-log_outcome(KEYS[4], ARGV[3], ARGV[4], ARGV[2], status, now)
+local logged = status
+if ARGV[5] == 'sum' and status == 'accepted' then logged = 'received' end  -- learned later
+log_outcome(KEYS[4], ARGV[3], ARGV[4], ARGV[2], logged, now)
 return {status, redis.call('HGET', KEYS[1], 'version'), event[4]}
