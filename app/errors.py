@@ -10,6 +10,7 @@ from fastapi.responses import JSONResponse
 from redis.exceptions import BusyLoadingError, ConnectionError, TimeoutError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from app.personalizer.errors import error_response, is_personalizer
 from app.store.redis_store import PolicyNotFoundError
 
 PROBLEM = "application/problem+json"
@@ -31,6 +32,17 @@ class ProblemError(Exception):
         super().__init__(detail)
         self.status, self.title, self.detail, self.field = status, title, detail, field
         self.headers, self.extra = headers, extra or {}
+
+    def answer(self, request: Request) -> JSONResponse:
+        """This error as the route's clients expect it: a problem document, or on the
+        Personalizer routes Personalizer's error body."""
+        path = request.url.path
+        if is_personalizer(path):
+            code = self.extra.get("code")
+            return error_response(
+                self.status, self.detail, path, code, self.field, headers=self.headers
+            )
+        return self.response()
 
     def response(self) -> JSONResponse:
         """The problem document of this error."""
@@ -85,28 +97,30 @@ def field_of(location: tuple[Any, ...] | list[Any]) -> str:
 
 
 def install(app: FastAPI) -> None:
-    """Answer every error of the service as a problem document."""
+    """Answer every error of the service as a problem document (Personalizer's error body on
+    its routes)."""
 
     @app.exception_handler(ProblemError)
     async def on_problem(request: Request, error: ProblemError) -> JSONResponse:
-        return error.response()
+        return error.answer(request)
 
     @app.exception_handler(RequestValidationError)
     async def on_validation(request: Request, error: RequestValidationError) -> JSONResponse:
         first = error.errors()[0]
         field = field_of(first.get("loc", ()))
-        return bad_input(f"{field}: {first.get('msg', 'invalid')}", field).response()
+        return bad_input(f"{field}: {first.get('msg', 'invalid')}", field).answer(request)
 
     @app.exception_handler(StarletteHTTPException)
     async def on_http(request: Request, error: StarletteHTTPException) -> JSONResponse:
-        return ProblemError(error.status_code, str(error.detail), str(error.detail)).response()
+        detail = str(error.detail)
+        return ProblemError(error.status_code, detail, detail).answer(request)
 
     @app.exception_handler(PolicyNotFoundError)
     async def on_missing_policy(request: Request, error: PolicyNotFoundError) -> JSONResponse:
-        return policy_not_found(error.args[0]).response()
+        return policy_not_found(error.args[0]).answer(request)
 
     async def on_redis_down(request: Request, error: Exception) -> JSONResponse:
-        return storage_unavailable().response()
+        return storage_unavailable().answer(request)
 
     for redis_error in (ConnectionError, TimeoutError, BusyLoadingError, OSError):
         app.add_exception_handler(redis_error, on_redis_down)

@@ -19,6 +19,8 @@ from app import errors
 from app.api import decisions, evaluate, events, health, policies, rewards
 from app.engine import DecisionEngine
 from app.middleware import BodySizeLimit, RequestMetrics
+from app.personalizer import routes as personalizer
+from app.personalizer.loop import PersonalizerLoop
 from app.settings import Settings
 from app.store.embedded import EmbeddedRedis
 from app.store.redis_store import RedisStore
@@ -30,6 +32,10 @@ epsilon-greedy, Thompson sampling) learn from the rewards; every decision is log
 propensity for offline evaluation. State lives in Redis, shared by all API processes.
 
 Errors are `application/problem+json` documents naming the offending `field`.
+
+The **Personalizer** routes (`/personalizer/v1.0/...` and `/personalizer/...?api-version=
+2022-09-01-preview`) follow Microsoft's Personalizer REST reference, error bodies included, so
+existing Personalizer clients can point here.
 """
 
 
@@ -52,6 +58,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
         engine = DecisionEngine(store, settings)
         app.state.store, app.state.engine = store, engine
+        app.state.personalizer = PersonalizerLoop(engine, settings)
         # Move everything built at start-up out of the collector's reach: full collections of
         # this long-lived heap otherwise pause the event loop for ~100 ms (the p99 tail).
         gc.collect()
@@ -76,7 +83,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     errors.install(app)
     routers = (policies, decisions, rewards, events, evaluate, health)
-    for router in (module.router for module in routers):
+    for router in (*(module.router for module in routers), *personalizer.routers):
         app.include_router(router)
     app.add_middleware(RequestMetrics)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
+from starlette.requests import Request
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app import metrics
@@ -53,9 +54,8 @@ class BodySizeLimit:
 
     async def reject(self, scope: Scope, receive: Receive, send: Send) -> None:
         detail = f"the request body exceeds the limit of {self.max_bytes} bytes"
-        await ProblemError(413, "Request body too large", detail, "body").response()(
-            scope, receive, send
-        )
+        problem = ProblemError(413, "Request body too large", detail, "body")
+        await problem.answer(Request(scope))(scope, receive, send)
 
 
 class RequestMetrics:

@@ -50,6 +50,17 @@ class Settings(BaseSettings):
     max_arms: int = Field(1000, gt=0, description="Most arms a policy may have.")
     max_context_dim: int = Field(4096, gt=0, description="Largest context dimension.")
     max_states: int = Field(100_000, gt=0, description="Most states of a qlearning policy.")
+    personalizer_policy: str = Field(
+        "personalizer",
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$",
+        description="The policy behind the Personalizer routes (created on first use).",
+    )
+    personalizer_context_dim: int = Field(
+        128, gt=0, le=1024, description="Hashed dimension of the Personalizer action contexts."
+    )
+    personalizer_max_actions: int = Field(
+        50, gt=0, le=1000, description="Most actions of one Personalizer rank request."
+    )
     evaluate_max_events: int = Field(
         1_000_000, gt=0, description="Most logged decisions one offline evaluation reads."
     )

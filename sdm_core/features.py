@@ -53,23 +53,24 @@ FeatureObjects = Sequence[Mapping[str, Any]]
 def flatten_features(objects: FeatureObjects | None, prefix: str = "") -> dict[str, float]:
     """Personalizer's feature lists as one flat dict of numeric tokens.
 
-    A nested object's keys are joined with dots (``{"user": {"tier": "gold"}}`` is the token
-    ``user.tier``); a string is one-hot (``user.tier=gold`` with value 1), as Personalizer
-    documents for string features; a number or boolean is its value (false is 0); a list is each
-    of its items under ``name[i]`` for numbers and one-hot ``name=value`` for strings; ``null``
-    is no feature. A token given twice adds up.
+    As Personalizer documents its features: a nested object's keys are joined with dots
+    (``{"user": {"tier": "gold"}}`` is the token ``user.tier``; the object is a namespace); a
+    string is one-hot (``user.tier=gold`` with value 1), and so is ``null`` (``name=null``); a
+    number or boolean is its value (false is 0); a list is each of its items, under ``name[i]``
+    for numbers; names starting with ``_`` are ignored. A token given twice adds up.
 
-    >>> flatten_features([{"user": {"tier": "gold", "visits": 3}}, {"mobile": True}])
+    >>> flatten_features([{"user": {"tier": "gold", "visits": 3}}, {"mobile": True, "_id": 7}])
     {'user.tier=gold': 1.0, 'user.visits': 3.0, 'mobile': 1.0}
     """
     tokens: dict[str, float] = {}
 
     def add(name: str, value: object) -> None:
-        if value is None:
-            return
         if isinstance(value, Mapping):
             for key, inner in value.items():
-                add(f"{name}.{key}" if name else str(key), inner)
+                if not str(key).startswith("_"):
+                    add(f"{name}.{key}" if name else str(key), inner)
+        elif value is None:
+            add(name, "null")
         elif isinstance(value, str):
             token = f"{name}={value}"
             tokens[token] = tokens.get(token, 0.0) + 1.0

@@ -9,7 +9,15 @@ Each line is one decision, oldest first::
 
 ``reward_status`` is ``accepted`` (the client's reward was learned), ``defaulted`` (none came
 within the reward wait; ``reward`` is the default that was learned), ``pending`` (still within the
-wait; ``reward`` is null) or ``reset`` (the policy was reset before any reward came).
+wait, or a deferred decision never activated; ``reward`` is null) or ``reset`` (the policy was
+reset before any reward came). Rewards not learned are counted: ``late_rewards``,
+``duplicate_rewards``, ``inactive_rewards`` (sent before a deferred decision was activated), and
+with reward aggregation ``sum`` ``received_rewards`` (added up; the sum is the ``accepted``
+reward learned at the end of the wait).
+
+A Personalizer decision (``app/personalizer``) has as ``context`` the request itself:
+``{"contextFeatures": [...], "actions": [{"id", "features"}, ...]}`` (and a multi-slot one's
+``slot``), and its ``arm`` and ``probabilities`` name the actions by id.
 
 A qlearning step has ``session_id``, ``state`` and ``step`` (from 0 within its session) in place
 of ``context``, and with its learned reward where the step led: ``next_state``, or
@@ -61,8 +69,9 @@ async def joined_records(
                 for transition in ("next_state", "done"):  # a session step's: where it led
                     if transition in data:
                         outcome[transition] = data[transition]
-            else:
-                outcome[f"{data['status']}_rewards"] += 1
+            else:  # not learned (late, duplicate, inactive), or not yet (received, to be summed)
+                key = f"{data['status']}_rewards"
+                outcome[key] = outcome.get(key, 0) + 1
     position = emitted = 0
     async for kind, data in store.log_entries(name):
         position += 1

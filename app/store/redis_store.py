@@ -18,6 +18,8 @@ Cluster slot::
                                   after the reward wait plus the retention time
     sdm:{name}:session:<id> hash  one session (Q-learning): status, pending event, expected
                                   state, steps, return, epoch; expires like its last event
+    sdm:{name}:slots:<id> string  the slot ids of a multi-slot rank (JSON), for its Activate;
+                                  expires like its events
     sdm:{name}:log        stream  decisions and reward outcomes, capped (XADD MAXLEN ~)
     sdm:policies          set     the names of all policies (an index; not part of any script)
 
@@ -62,7 +64,7 @@ from app.policy_config import PolicyConfig, state_arrays
 LUA_DIR = Path(__file__).parent / "lua"
 POLICY_INDEX = "sdm:policies"
 RewardStatus = Literal["accepted", "duplicate", "late", "inactive"]
-ActivateStatus = Literal["activated", "active", "unknown"]
+ActivateStatus = Literal["activated", "active", "late", "unknown"]
 
 
 def load_script(name: str) -> str:
@@ -400,18 +402,29 @@ class RedisStore:
         return status, int(result[2])
 
     async def activate(self, config: PolicyConfig, event_id: str) -> ActivateStatus:
-        """Start the reward wait of a decision made with deferred activation."""
+        """Await the reward of a decision made with deferred activation (see activate.lua)."""
         keys = PolicyKeys(config.name)
-        wait_ms = int(config.reward_wait_seconds * 1000)
         status = text(
             await self._activate(
                 keys=[keys.model, keys.event(event_id), keys.pending, keys.counters],
-                args=[event_id, wait_ms, wait_ms + self.retention_ms],
+                args=[event_id],
             )
         )
         if status == "missing":
             raise PolicyNotFoundError(config.name)
         return status  # type: ignore[return-value]
+
+    async def remember_slots(
+        self, config: PolicyConfig, event_id: str, slot_ids: list[str]
+    ) -> None:
+        """Keep the slot ids of a multi-slot rank as long as its events live."""
+        ttl_ms = int(config.reward_wait_seconds * 1000) + self.retention_ms
+        key = f"{PolicyKeys(config.name).prefix}:slots:{event_id}"
+        await self.client.set(key, json.dumps(slot_ids), px=ttl_ms)
+
+    async def remembered_slots(self, config: PolicyConfig, event_id: str) -> list[str] | None:
+        slots = await self.client.get(f"{PolicyKeys(config.name).prefix}:slots:{event_id}")
+        return None if slots is None else list(json.loads(slots))
 
     async def record_step(
         self,

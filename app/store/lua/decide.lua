@@ -1,8 +1,8 @@
 -- Record one decision: the event (for its reward), its deadline, and its log entry.
 -- KEYS: model, event, pending, log, counters
 -- ARGV: event_id, arm index, packed context, reward wait ms, event ttl ms, decision JSON, log cap,
---       '1' to defer activation (the event is 'inactive': no deadline, rewards are ignored
---       until activate.lua starts its reward wait) or '0'
+--       '1' to defer activation (the event is 'inactive': rewards are ignored and nothing is
+--       learned unless activate.lua activates it within its reward wait) or '0'
 -- Returns {'ok'}, {'exists', stored decision JSON} (same event id again), or {'missing'}.
 if redis.call('EXISTS', KEYS[1]) == 0 then
   return {'missing'}

@@ -1,0 +1,1 @@
+"""A Personalizer-compatible Rank/Reward API on the decision service."""
