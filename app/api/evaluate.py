@@ -5,6 +5,9 @@ at most ``SDM_EVALUATE_MAX_EVENTS`` decisions, and runs :func:`sdm_core.ope.eval
 on it in a worker thread: the same code and the same file contents as ``sdm evaluate --log`` on
 the export, so both give the same numbers. Memory stays flat (the estimators stream the file),
 and a run longer than ``SDM_EVALUATE_TIMEOUT_SECONDS`` is stopped with a 503.
+
+A log of multi-slot Personalizer decisions is evaluated as a whole (every slot's decision is an
+event) and slot by slot, under ``slots``; ``slot`` evaluates one slot alone.
 """
 
 from __future__ import annotations
@@ -27,7 +30,6 @@ from app.auth import AdminKey
 from app.errors import ProblemError, bad_input, policy_not_found
 from app.policy_config import PolicyConfig
 from app.schemas import PolicyName
-from app.settings import Settings
 from app.store.redis_store import RedisStore
 from sdm_core.ope.evaluate import DEFAULT_BANDIT, DEFAULT_SEQUENTIAL, evaluate, reports_document
 from sdm_core.ope.logs import LogFormatError, LoggedEvents, read_jsonl
@@ -75,6 +77,9 @@ class EvaluateRequest(BaseModel):
     max_events: int | None = Field(
         None, ge=1, description="Read at most this many decisions (default: the server's cap)."
     )
+    slot: str | None = Field(
+        None, description="Multi-slot Personalizer logs: evaluate this slot's decisions only."
+    )
 
 
 class DeadlineExceededError(Exception):
@@ -107,7 +112,7 @@ async def evaluate_policy(
     limit = min(body.max_events or settings.evaluate_max_events, settings.evaluate_max_events)
     with tempfile.TemporaryDirectory(prefix="sdm-evaluate-") as directory:
         log = Path(directory) / "events.jsonl"
-        rewarded = await export_log(store, name, log, limit)
+        rewarded, slots = await export_log(store, name, log, limit)
         if rewarded < settings.evaluate_min_events:
             raise ProblemError(
                 422,
@@ -117,10 +122,16 @@ async def evaluate_policy(
                 "name",
             )
         candidates = [await resolve_candidate(store, config, c) for c in body.candidates]
+        deadline = time.monotonic() + settings.evaluate_timeout_seconds
+        by_slot: dict[str, list[Any]] = {}
         try:
             reports = await asyncio.to_thread(
-                run_evaluation, log, config, candidates, body, settings
+                run_evaluation, log, config, candidates, body, deadline, body.slot
             )
+            for slot in () if body.slot is not None else slots:
+                by_slot[slot] = await asyncio.to_thread(
+                    run_evaluation, log, config, candidates, body, deadline, slot
+                )
         except DeadlineExceededError:
             raise ProblemError(
                 503,
@@ -132,19 +143,30 @@ async def evaluate_policy(
             ) from None
         except (LogFormatError, ValueError) as error:
             raise bad_input(str(error), "candidates") from None
-    return reports_document(
+    document = reports_document(
         reports, policy=name, events=rewarded, seed=body.seed, bootstrap=body.bootstrap
     )
+    if body.slot is not None:
+        document["slot"] = body.slot
+    if by_slot:
+        document["slots"] = {
+            slot: reports_document(slot_reports) for slot, slot_reports in by_slot.items()
+        }
+    return document
 
 
-async def export_log(store: RedisStore, name: str, path: Path, limit: int) -> int:
-    """Write the joined log to ``path``; the number of decisions with a learned reward."""
-    rewarded = 0
+async def export_log(store: RedisStore, name: str, path: Path, limit: int) -> tuple[int, list[str]]:
+    """Write the joined log to ``path``: the number of decisions with a learned reward, and the
+    slots of multi-slot decisions among them."""
+    rewarded, slots = 0, dict[str, None]()
     with path.open("w") as file:
         async for record in joined_records(store, name, limit):
             file.write(json.dumps(record) + "\n")  # the lines GET .../events exports
-            rewarded += record["reward_status"] in ("accepted", "defaulted")
-    return rewarded
+            if record["reward_status"] in ("accepted", "defaulted"):
+                rewarded += 1
+                if "slot_id" in record:
+                    slots[record["slot_id"]] = None
+    return rewarded, list(slots)
 
 
 async def resolve_candidate(
@@ -181,17 +203,18 @@ def run_evaluation(
     config: PolicyConfig,
     candidates: list[Candidate],
     body: EvaluateRequest,
-    settings: Settings,
+    deadline: float,
+    slot: str | None,
 ) -> list[Any]:
-    """The evaluation itself, in a worker thread, stopped at the deadline."""
-    deadline = time.monotonic() + settings.evaluate_timeout_seconds
+    """The evaluation itself (of one slot's decisions if ``slot``), in a worker thread, stopped
+    at the ``deadline`` (``time.monotonic()``)."""
 
     def check_deadline(_: int) -> None:
         if time.monotonic() > deadline:
             raise DeadlineExceededError
 
     def source() -> Iterator[LoggedEvents]:
-        return read_jsonl(log, arm_names=config.arms, context_dim=config.context_dim)
+        return read_jsonl(log, arm_names=config.arms, context_dim=config.context_dim, slot=slot)
 
     return evaluate(
         source,

@@ -139,11 +139,16 @@ class LinUCB(BanditPolicy):
         bounds: FloatArray = mean + self.alpha * width
         return bounds
 
-    def batch_upper_bounds(self, X: FloatArray) -> FloatArray:
-        """:meth:`upper_bounds` of ``n`` events at once: ``X`` is ``(n, d)`` or ``(n, K, d)``."""
+    def batch_upper_bounds(self, X: FloatArray, arms: BoolArray | None = None) -> FloatArray:
+        """:meth:`upper_bounds` of ``n`` events at once: ``X`` is ``(n, d)`` or ``(n, K, d)``.
+
+        ``arms``: score only these arms (the others get ``-inf``), e.g. those eligible in some
+        event: a log of Personalizer decisions has 50 positions, most of them always empty.
+        """
         assert self.alpha is not None
-        bounds = np.empty((len(X), self.n_arms))
-        for k in range(self.n_arms):  # K products (n, d) x (d, d); A_k^-1 is symmetric
+        bounds = np.full((len(X), self.n_arms), -np.inf)
+        scored = range(self.n_arms) if arms is None else np.flatnonzero(arms).tolist()
+        for k in scored:  # K products (n, d) x (d, d); A_k^-1 is symmetric
             x = X if X.ndim == 2 else X[:, k]  # x_{t,k} of every event t
             m = self.model_of(k)
             width = np.sqrt(np.maximum(np.einsum("ti,ti->t", x @ self.A_inv[m], x), 0.0))
@@ -172,7 +177,8 @@ class LinUCB(BanditPolicy):
             )
         if len(X) != len(masks):
             raise ValueError(f"{len(X)} contexts for {len(masks)} events")
-        p = batch_argmax_probabilities(self.batch_upper_bounds(X), masks)
+        some_eligible = np.asarray(masks.any(axis=0), dtype=bool)
+        p = batch_argmax_probabilities(self.batch_upper_bounds(X, some_eligible), masks)
         return self.mix_exploration(p, masks)
 
     def update(self, context: ArrayLike | None, arm: int, reward: float) -> None:

@@ -58,6 +58,10 @@ def evaluate_command(
     ] = 200,
     seed: Annotated[int, typer.Option(help="Seed of the bootstrap and of replay's draws.")] = 0,
     chunk_size: Annotated[int, typer.Option(help="Events read at a time.")] = CHUNK_SIZE,
+    slot: Annotated[
+        str | None,
+        typer.Option(help="Multi-slot Personalizer logs: evaluate this slot's decisions only."),
+    ] = None,
     plot: Annotated[
         Path | None, typer.Option(help="Write the estimates and intervals to this PNG.")
     ] = None,
@@ -75,12 +79,16 @@ def evaluate_command(
     """
     if not log.exists():
         fail(f"no log file {log}")
+    if slot is not None and log.suffix == ".parquet":
+        fail("--slot reads the JSON-lines export (Parquet logs keep no slots)")
     arm_names = None if arms is None else [arm.strip() for arm in arms.split(",")]
 
     def source() -> Iterator[LoggedEvents]:
         if log.suffix == ".parquet":
             return read_parquet(log, chunk_size=chunk_size)
-        return read_jsonl(log, arm_names=arm_names, context_dim=context_dim, chunk_size=chunk_size)
+        return read_jsonl(
+            log, arm_names=arm_names, context_dim=context_dim, chunk_size=chunk_size, slot=slot
+        )
 
     try:
         shape = log_shape(source)

@@ -17,6 +17,12 @@ that the service exports (``GET /v1/policies/{name}/events``), one object per li
   and are skipped (and counted).
 - Sessions (sequential logs) also have ``session_id``, ``state`` and ``step`` (from 0), and with
   their reward ``next_state`` or ``"done": true``.
+- Personalizer decisions (the service's ``/personalizer`` routes) have as ``context`` the request
+  itself, ``{"contextFeatures": [...], "actions": [{"id", "features"}, ...]}`` (a multi-slot
+  decision also its ``slot`` and a ``slot_id``): actions change from event to event, so their
+  arms are *positions* in the list (``"0"``, ``"1"``, ... up to :data:`ACTION_POSITIONS`),
+  each with the context row ``x_{t,k}`` of :func:`sdm_core.features.action_contexts`, and
+  positions past the event's actions are not eligible.
 
 :func:`read_jsonl` and :func:`read_parquet` yield :class:`LoggedEvents`, a chunk of columns as
 NumPy arrays, ``chunk_size`` events at a time, so memory stays flat however long the log.
@@ -43,7 +49,7 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sdm_core.features import hash_features
+from sdm_core.features import action_contexts, hash_features
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -56,6 +62,10 @@ CHUNK_SIZE = 100_000
 LEARNED = ("accepted", "defaulted")
 #: ``next_states`` of a step that ended its session.
 DONE = -1
+#: Positions of a Personalizer log unless the caller says otherwise: Personalizer's 50 actions.
+ACTION_POSITIONS = 50
+#: A chunk holds at most this many context coordinates (256 MB), whatever ``chunk_size`` says.
+MAX_CHUNK_FLOATS = 2**25
 
 
 class LogFormatError(ValueError):
@@ -137,16 +147,23 @@ def read_jsonl(
     arm_names: Sequence[str] | None = None,
     context_dim: int | None = None,
     chunk_size: int = CHUNK_SIZE,
+    slot: str | None = None,
 ) -> Iterator[LoggedEvents]:
     """The events of a JSON-lines log (the service's export), ``chunk_size`` at a time.
 
-    ``arm_names`` default to the keys of the first event's ``probabilities``; ``context_dim`` is
-    needed only to hash dict contexts. Raises :class:`LogFormatError` naming the line.
+    ``arm_names`` default to the keys of the first event's ``probabilities`` (positions for
+    Personalizer decisions); ``context_dim`` is needed only to hash dict contexts and
+    Personalizer features. ``slot``: only the decisions of that slot of multi-slot ranks.
+    Raises :class:`LogFormatError` naming the line.
     """
     if isinstance(source, str | Path):
         with Path(source).open(encoding="utf-8") as handle:
             yield from read_jsonl(
-                handle, arm_names=arm_names, context_dim=context_dim, chunk_size=chunk_size
+                handle,
+                arm_names=arm_names,
+                context_dim=context_dim,
+                chunk_size=chunk_size,
+                slot=slot,
             )
         return
 
@@ -159,7 +176,7 @@ def read_jsonl(
                     raise LogFormatError(f"line {number}: not JSON ({error})") from None
 
     yield from from_records(
-        records(), arm_names=arm_names, context_dim=context_dim, chunk_size=chunk_size
+        records(), arm_names=arm_names, context_dim=context_dim, chunk_size=chunk_size, slot=slot
     )
 
 
@@ -170,6 +187,7 @@ def from_records(
     context_dim: int | None = None,
     chunk_size: int = CHUNK_SIZE,
     where: str = "line",
+    slot: str | None = None,
 ) -> Iterator[LoggedEvents]:
     """Chunks of events from ``(position, record)`` pairs in the JSON-lines format."""
     if chunk_size < 1:
@@ -179,6 +197,8 @@ def from_records(
         builder = _ChunkBuilder(tuple(arm_names), context_dim)
     pending_skips = 0
     for position, record in records:
+        if slot is not None and record.get("slot_id") != slot:
+            continue
         try:
             if builder is None:
                 builder = _ChunkBuilder(_arms_of(record), context_dim)
@@ -191,7 +211,7 @@ def from_records(
         except (KeyError, TypeError, ValueError) as error:
             message = f"missing field {error}" if isinstance(error, KeyError) else str(error)
             raise LogFormatError(f"{where} {position}: {message}") from None
-        if len(builder) == chunk_size:
+        if len(builder) == chunk_size or builder.floats() >= MAX_CHUNK_FLOATS:
             yield builder.build(pending_skips)
             builder, pending_skips = builder.fresh(), 0
     if builder is not None and len(builder):
@@ -199,10 +219,61 @@ def from_records(
 
 
 def _arms_of(record: Mapping[str, Any]) -> tuple[str, ...]:
+    if _actions_of(record) is not None:
+        return tuple(str(k) for k in range(ACTION_POSITIONS))
     probabilities = record.get("probabilities")
     if not isinstance(probabilities, Mapping) or not probabilities:
         raise ValueError("no probabilities to name the arms by; give arm_names")
     return tuple(str(arm) for arm in probabilities)
+
+
+def _actions_of(record: Mapping[str, Any]) -> list[Mapping[str, Any]] | None:
+    """The actions of a Personalizer decision, or ``None`` for any other record."""
+    context = record.get("context")
+    if isinstance(context, Mapping) and "actions" in context:
+        return list(context["actions"])
+    return None
+
+
+def positional(
+    record: Mapping[str, Any], arm_names: Sequence[str], context_dim: int | None
+) -> Mapping[str, Any]:
+    """A Personalizer decision as a decision among positions ``arm_names`` (``"0"``, ``"1"``,
+    ...): the chosen position, each position's probability, the positions not eligible, and one
+    context row per position (zeros past the event's actions). Other records are unchanged."""
+    actions = _actions_of(record)
+    if actions is None:
+        return record
+    if context_dim is None:
+        raise ValueError("Personalizer features are hashed: give context_dim")
+    if arm_names != tuple(str(k) for k in range(len(arm_names))):
+        raise ValueError("the arms of a log of Personalizer decisions are positions 0, 1, ...")
+    ids = [str(action["id"]) for action in actions]
+    if len(ids) > len(arm_names):
+        raise ValueError(f"{len(ids)} actions, more than the {len(arm_names)} positions")
+    context = record["context"]
+    x = np.zeros((len(arm_names), context_dim))
+    slot = context.get("slot") or {}
+    pairs = [
+        (action_id, action.get("features")) for action_id, action in zip(ids, actions, strict=True)
+    ]
+    x[: len(ids)] = action_contexts(
+        context.get("contextFeatures"), pairs, context_dim, slot.get("features")
+    )
+    position = {action_id: str(k) for k, action_id in enumerate(ids)}
+    logged = record.get("probabilities")
+    probabilities = None
+    if logged is not None:
+        probabilities = {arm: 0.0 for arm in arm_names}
+        probabilities.update({position[action_id]: p for action_id, p in logged.items()})
+    excluded = [position[str(action_id)] for action_id in record.get("excluded_arms") or ()]
+    return {
+        **record,
+        "arm": position[str(record["arm"])],
+        "probabilities": probabilities,
+        "excluded_arms": excluded + list(arm_names[len(ids) :]),
+        "context": x,
+    }
 
 
 class _ChunkBuilder:
@@ -241,7 +312,13 @@ class _ChunkBuilder:
     def __len__(self) -> int:
         return len(self.columns["arms"])
 
+    def floats(self) -> int:
+        """Context coordinates held so far (per-arm contexts make events large)."""
+        contexts = self.columns["contexts"]
+        return 0 if not contexts or contexts[0] is None else len(contexts) * contexts[0].size
+
     def add(self, record: Mapping[str, Any]) -> None:
+        record = positional(record, self.arm_names, self.context_dim)
         arm = self.arm_index(record["arm"])
         propensity = float(record["propensity"])
         if not 0.0 < propensity <= 1.0:
