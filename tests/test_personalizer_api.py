@@ -128,8 +128,10 @@ def test_the_reference_examples_get_their_status_and_shapes(
     response's shape; rankings follow the reference's rules (our learner picks its own actions,
     so the choices and probabilities are not Microsoft's)."""
     with personalizer.client() as client:
-        body = operation.get("request")
-        response = client.request(operation["method"], operation["path"], json=body)
+        body: dict[str, Any] = operation.get("request") or {}
+        response = client.request(
+            operation["method"], operation["path"], json=operation.get("request")
+        )
         assert response.status_code == operation["status"], response.text
         if operation["status"] == 204:
             assert response.content == b""
