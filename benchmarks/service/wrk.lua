@@ -1,11 +1,13 @@
 -- wrk script of benchmarks/service.py: POSTs a JSON body built per request, reports in JSON.
 --
 -- wrk -s wrk.lua URL -- MODE PATH PREFIX DIM [LIMITS]
---   MODE    noop | decide | reward
---   PATH    the route, e.g. /v1/policies/bench-ucb/decide
+--   MODE    noop | decide | reward | rank | pzreward (the last two: the Personalizer routes)
+--   PATH    the route, e.g. /v1/policies/bench-ucb/decide (pzreward: /personalizer/v1.0/events/,
+--           to which <id>/reward is appended)
 --   PREFIX  event ids are PREFIX-<thread>-<n>, n = 1, 2, ... in each thread
---   DIM     context length (0: no context; the no-op always sends DIM floats)
---   LIMITS  reward only: per thread, the ids PREFIX-<thread>-1..LIMIT known to exist (comma
+--   DIM     context length (0: no context; the no-op always sends DIM floats); rank: the number
+--           of actions, each with a category, a price and a flag
+--   LIMITS  reward and pzreward only: per thread, the ids PREFIX-<thread>-1..LIMIT known to exist (comma
 --           separated); a thread that has used all of its ids stops, and its rate is then taken
 --           over the time it ran (wrk itself would divide by the whole duration)
 -- wrk calls request() once in thread 1 to check the script before sending anything, so that
@@ -39,11 +41,13 @@ counter, started_at, stopped_at = 0, 0, 0  -- globals: read back by done() via t
 local mode, path, prefix, dim, limit
 local contexts = {}
 local rewards = { "0.0", "1.0", "0.25", "12.5" }
+local values = { "0.0", "1.0", "0.25", "0.5" }  -- Personalizer rewards lie in [-1, 1]
+local actions = ""
 local headers = { ["Content-Type"] = "application/json" }
 
 function init(args)
   mode, path, prefix, dim = args[1], args[2], args[3], tonumber(args[4])
-  if mode == "reward" then
+  if mode == "reward" or mode == "pzreward" then
     local limits = {}
     for n in string.gmatch(args[5], "[^,]+") do
       limits[#limits + 1] = tonumber(n)
@@ -52,11 +56,26 @@ function init(args)
   end
   math.randomseed(tid)
   for i = 1, 64 do
-    local values = {}
-    for j = 1, (mode == "noop" and math.max(dim, 1) or dim) do
-      values[j] = string.format("%.6f", math.random())
+    if mode == "rank" then  -- a visitor as Personalizer context features
+      contexts[i] = string.format(
+        '[{"user":{"tier":"t%d","visits":%d,"country":"c%d"}},{"device":{"mobile":%s}}]',
+        i % 4, i % 10, i % 7, i % 2 == 0 and "true" or "false")
+    else
+      local floats = {}
+      for j = 1, (mode == "noop" and math.max(dim, 1) or dim) do
+        floats[j] = string.format("%.6f", math.random())
+      end
+      contexts[i] = table.concat(floats, ",")
     end
-    contexts[i] = table.concat(values, ",")
+  end
+  if mode == "rank" then
+    local list = {}
+    for k = 1, dim do
+      list[k] = string.format(
+        '{"id":"page-%d","features":[{"category":"c%d","price":%.2f,"sale":%s}]}',
+        k, k % 3, k / dim, k % 2 == 0 and "true" or "false")
+    end
+    actions = "[" .. table.concat(list, ",") .. "]"
   end
   prefix = prefix .. "-" .. tid .. "-"
 end
@@ -66,9 +85,12 @@ function request()
   if counter == 1 then
     started_at = now()
   end
-  local id, body = prefix .. counter, nil
+  local id, body, route = prefix .. counter, nil, path
   if mode == "noop" then
     body = '{"values":[' .. contexts[counter % 64 + 1] .. '],"name":"' .. id .. '"}'
+  elseif mode == "rank" then
+    body = '{"contextFeatures":' .. contexts[counter % 64 + 1] .. ',"actions":' .. actions ..
+      ',"eventId":"' .. id .. '"}'
   elseif mode == "decide" then
     if dim > 0 then
       body = '{"context":[' .. contexts[counter % 64 + 1] .. '],"event_id":"' .. id .. '"}'
@@ -83,9 +105,14 @@ function request()
       end
       id = prefix .. limit
     end
-    body = '{"event_id":"' .. id .. '","reward":' .. rewards[counter % 4 + 1] .. "}"
+    if mode == "pzreward" then
+      route = path .. id .. "/reward"
+      body = '{"value":' .. values[counter % 4 + 1] .. "}"
+    else
+      body = '{"event_id":"' .. id .. '","reward":' .. rewards[counter % 4 + 1] .. "}"
+    end
   end
-  return wrk.format("POST", path, headers, body)
+  return wrk.format("POST", route, headers, body)
 end
 
 function done(summary, latency, requests)

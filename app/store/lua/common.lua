@@ -55,9 +55,13 @@ local function learn(model_key, arm, reward, x_packed)
     local x = unpack_doubles(x_packed, d)
     local A = unpack_doubles(redis.call('HGET', model_key, 'A:' .. model), d * d)
     local b = unpack_doubles(redis.call('HGET', model_key, 'b:' .. model), d)
+    local nonzero = {}  -- x x^T changes only the rows and columns where x is not 0
     for i = 1, d do
+      if x[i] ~= 0 then nonzero[#nonzero + 1] = i end
+    end
+    for _, i in ipairs(nonzero) do
       local xi, row = x[i], (i - 1) * d
-      for j = 1, d do
+      for _, j in ipairs(nonzero) do
         A[row + j] = A[row + j] + xi * x[j]
       end
       b[i] = b[i] + reward * xi
