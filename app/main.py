@@ -13,6 +13,7 @@ import gc
 from collections.abc import AsyncIterator
 
 from fastapi import FastAPI
+from threadpoolctl import threadpool_limits
 
 import sdm_core
 from app import errors
@@ -45,6 +46,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # Requests are served one at a time per process, on small matrices: BLAS threads only
+        # spin (with 2 threads a Personalizer reward cost 3.9 ms of API CPU instead of 0.8).
+        threadpool_limits(limits=1, user_api="blas")
         embedded = EmbeddedRedis(settings.data_dir) if settings.redis_url is None else None
         url = embedded.url if embedded is not None else settings.redis_url
         assert url is not None

@@ -5,9 +5,9 @@ Cluster slot::
 
     sdm:{name}:config     string  the PolicyConfig as JSON
     sdm:{name}:model      hash    version, epoch, revision (of the config), kind, K, d, n, s
-                                  (+ shared, A:<k>, b:<k> for LinUCB, only A:0, b:0 when its
-                                  model is shared; Q:<s>, N:<s>, gamma, alpha, alpha_decay for
-                                  Q-learning)
+                                  (+ shared, A:<k>, b:<k> for LinUCB, or when its model is
+                                  shared b:0 and A by rows A:0:<i>; Q:<s>, N:<s>, gamma, alpha,
+                                  alpha_decay for Q-learning)
     sdm:{name}:counters   hash    decisions, decisions:<k>, accepted, duplicate, late, unknown,
                                   defaulted
     sdm:{name}:pending    zset    event ids awaiting a reward, scored by their deadline (ms)
@@ -107,7 +107,15 @@ def initial_fields(config: PolicyConfig) -> list[bytes | str]:
     if config.kind == "linucb":
         fields += ["shared", "1" if config.shared_model else "0"]
         for k in range(len(initial["A"])):
-            fields += [f"A:{k}", pack(initial["A"][k]), f"b:{k}", pack(initial["b"][k])]
+            fields += [f"b:{k}", pack(initial["b"][k])]
+            if config.shared_model:  # by rows: a reward rewrites only the rows it changes
+                fields += [
+                    item
+                    for i, row in enumerate(initial["A"][k])
+                    for item in (f"A:{k}:{i}", pack(row))
+                ]
+            else:
+                fields += [f"A:{k}", pack(initial["A"][k])]
     if config.kind == "qlearning":
         for name in ("gamma", "alpha", "alpha_decay"):
             fields += [name, json_number(getattr(policy, name))]
@@ -320,10 +328,13 @@ class RedisStore:
             return None
         K, d = config.n_arms, config.context_dim or 0
         arrays = {"n": unpack(fields[b"n"], (K,)), "s": unpack(fields[b"s"], (K,))}
-        if config.kind == "linucb":
-            models = range(1 if config.shared_model else K)
-            arrays["A"] = np.stack([unpack(fields[f"A:{k}".encode()], (d, d)) for k in models])
-            arrays["b"] = np.stack([unpack(fields[f"b:{k}".encode()], (d,)) for k in models])
+        if config.kind == "linucb" and config.shared_model:
+            rows = [unpack(fields[f"A:0:{i}".encode()], (d,)) for i in range(d)]
+            arrays["A"] = np.stack(rows)[None]
+            arrays["b"] = unpack(fields[b"b:0"], (1, d))
+        elif config.kind == "linucb":
+            arrays["A"] = np.stack([unpack(fields[f"A:{k}".encode()], (d, d)) for k in range(K)])
+            arrays["b"] = np.stack([unpack(fields[f"b:{k}".encode()], (d,)) for k in range(K)])
         if config.kind == "qlearning":
             states = range(config.n_states or 0)
             arrays["Q"] = np.stack([unpack(fields[f"Q:{s}".encode()], (K,)) for s in states])

@@ -4,7 +4,7 @@
 -- (same float64 operations in the same order, so the results are equal):
 --   every algorithm: n[arm] += 1, s[arm] += reward                  (sdm_core.bandits.counting)
 --   linucb:          A[arm] += x x^T, b[arm] += reward x            (notes §2.2.1, Alg. 3, l. 12-13)
---                    (with a shared model, 'shared' = '1': A[0] and b[0] for every arm)
+--                    (with a shared model, 'shared' = '1': A[0] by rows and b[0] for every arm)
 --   qlearning:       Q(s,a) += alpha_t (r + gamma max_a' Q(s',a') - Q(s,a))   (notes §9.2.1, Eq. 42)
 -- Arrays are stored as little-endian float64 strings in the policy's model hash.
 
@@ -45,28 +45,55 @@ local function count_reward(model_key, K, arm, reward)
   redis.call('HSET', model_key, 'n', pack_doubles(n), 's', pack_doubles(s))
 end
 
+-- A shared model keeps A by rows ('A:0:<i>'): a sparse x changes only the rows where it is
+-- not 0, so only those are read and written.
+local function learn_rows(model_key, d, x, nonzero)
+  if #nonzero == 0 then return end
+  local names = {}
+  for k, i in ipairs(nonzero) do names[k] = 'A:0:' .. (i - 1) end
+  local rows = redis.call('HMGET', model_key, unpack(names))
+  local updates = {}
+  for k, i in ipairs(nonzero) do
+    local row, xi = unpack_doubles(rows[k], d), x[i]
+    for _, j in ipairs(nonzero) do
+      row[j] = row[j] + xi * x[j]
+    end
+    updates[#updates + 1] = names[k]
+    updates[#updates + 1] = pack_doubles(row)
+  end
+  redis.call('HSET', model_key, unpack(updates))
+end
+
 local function learn(model_key, arm, reward, x_packed)
   local meta = redis.call('HMGET', model_key, 'kind', 'K', 'd', 'shared')
   local kind, K, d = meta[1], tonumber(meta[2]), tonumber(meta[3])
   count_reward(model_key, K, arm, reward)
   if kind == 'linucb' then
+    local shared = meta[4] == '1'
     local model = arm
-    if meta[4] == '1' then model = 0 end
+    if shared then model = 0 end
     local x = unpack_doubles(x_packed, d)
-    local A = unpack_doubles(redis.call('HGET', model_key, 'A:' .. model), d * d)
     local b = unpack_doubles(redis.call('HGET', model_key, 'b:' .. model), d)
     local nonzero = {}  -- x x^T changes only the rows and columns where x is not 0
     for i = 1, d do
       if x[i] ~= 0 then nonzero[#nonzero + 1] = i end
     end
     for _, i in ipairs(nonzero) do
-      local xi, row = x[i], (i - 1) * d
-      for _, j in ipairs(nonzero) do
-        A[row + j] = A[row + j] + xi * x[j]
-      end
-      b[i] = b[i] + reward * xi
+      b[i] = b[i] + reward * x[i]
     end
-    redis.call('HSET', model_key, 'A:' .. model, pack_doubles(A), 'b:' .. model, pack_doubles(b))
+    redis.call('HSET', model_key, 'b:' .. model, pack_doubles(b))
+    if shared then
+      learn_rows(model_key, d, x, nonzero)
+    else
+      local A = unpack_doubles(redis.call('HGET', model_key, 'A:' .. model), d * d)
+      for _, i in ipairs(nonzero) do
+        local xi, row = x[i], (i - 1) * d
+        for _, j in ipairs(nonzero) do
+          A[row + j] = A[row + j] + xi * x[j]
+        end
+      end
+      redis.call('HSET', model_key, 'A:' .. model, pack_doubles(A))
+    end
   end
   return redis.call('HINCRBY', model_key, 'version', 1)
 end
