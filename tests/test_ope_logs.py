@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sdm_core.features import hash_features
+from sdm_core.features import action_contexts, hash_features
 from sdm_core.ope.logs import (
     DONE,
     LogFormatError,
@@ -203,3 +203,71 @@ def test_a_column_logged_for_only_some_events_is_refused() -> None:
     del records[1]["probabilities"]
     with pytest.raises(LogFormatError, match="line 2: probabilities is logged for some"):
         list(read_jsonl(jsonl(records)))
+
+
+def personalizer_record(i: int, slot: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A decision as the Personalizer routes log it: the request as context, actions by id."""
+    actions = [
+        {"id": name, "features": [{"topic": name, "len": k}]} for k, name in enumerate("xyz")
+    ]
+    chosen = "xyz"[i % 2]
+    line: dict[str, Any] = {
+        "event_id": f"p{i}",
+        "arm": chosen,
+        "propensity": 0.9 if chosen == "x" else 0.1,
+        "probabilities": {"x": 0.9, "y": 0.1, "z": 0.0}
+        if chosen == "x"
+        else {"x": 0.1, "y": 0.9, "z": 0.0},
+        "context": {
+            "contextFeatures": [{"user": {"tier": "gold", "visits": i}}],
+            "actions": actions,
+        },
+        "excluded_arms": ["z"],
+        "reward": float(i % 3 == 0),
+        "reward_status": "accepted",
+    }
+    if slot is not None:
+        line["context"]["slot"] = slot
+        line["slot_id"] = slot["id"]
+    return line
+
+
+def test_personalizer_decisions_are_read_as_positions_with_their_action_contexts() -> None:
+    """Actions change from event to event, so a Personalizer log's arms are positions in the
+    request's list, with the very rows x_{t,k} the loop learned from; positions past the
+    event's actions, and excluded actions, are not eligible."""
+    lines = [personalizer_record(i) for i in range(4)]
+    (chunk,) = read_jsonl(jsonl(lines), context_dim=32)
+    assert chunk.arm_names == tuple(str(k) for k in range(50))
+    assert chunk.arms.tolist() == [0, 1, 0, 1]
+    assert chunk.eligible[0, :3].tolist() == [True, True, False] and not chunk.eligible[0, 3:].any()
+    assert chunk.probabilities is not None and chunk.probabilities[1, :3].tolist() == [
+        0.1,
+        0.9,
+        0.0,
+    ]
+    assert chunk.contexts is not None and chunk.contexts.shape == (4, 50, 32)
+    context = lines[1]["context"]
+    pairs = [(a["id"], a["features"]) for a in context["actions"]]
+    expected = action_contexts(context["contextFeatures"], pairs, 32)
+    np.testing.assert_array_equal(chunk.contexts[1, :3], expected)
+    assert not chunk.contexts[1, 3:].any()
+
+
+def test_one_slot_of_a_multislot_log_can_be_read_alone() -> None:
+    hero: dict[str, Any] = {"id": "hero", "features": [{"size": "L"}]}
+    side: dict[str, Any] = {"id": "side", "features": [{"size": "S"}]}
+    lines = [personalizer_record(i, hero if i % 2 else side) for i in range(6)]
+    (chunk,) = read_jsonl(jsonl(lines), context_dim=16, slot="hero")
+    assert chunk.event_ids.tolist() == ["p1", "p3", "p5"]
+    assert chunk.contexts is not None
+    pairs = [(a["id"], a["features"]) for a in lines[1]["context"]["actions"]]
+    slotted = action_contexts(lines[1]["context"]["contextFeatures"], pairs, 16, hero["features"])
+    np.testing.assert_array_equal(chunk.contexts[0, :3], slotted)
+
+
+def test_personalizer_logs_need_the_context_dim_and_positions_as_arms() -> None:
+    with pytest.raises(LogFormatError, match="context_dim"):
+        list(read_jsonl(jsonl([personalizer_record(0)])))
+    with pytest.raises(LogFormatError, match="positions"):
+        list(read_jsonl(jsonl([personalizer_record(0)]), arm_names=["x", "y", "z"], context_dim=8))

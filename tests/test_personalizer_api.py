@@ -17,7 +17,9 @@ from typing import Any
 
 import httpx
 import pytest
+from typer.testing import CliRunner
 
+from sdm_core.cli import app as cli
 from tests.servers import Service, wait_until
 
 REFERENCE = json.loads((Path(__file__).parent / "data" / "personalizer_reference.json").read_text())
@@ -418,3 +420,69 @@ def test_settings_reach_every_worker(tmp_path: Path, redis_server: Any) -> None:
         assert min(lowest) == pytest.approx(0.6 / 4) and max(lowest) == pytest.approx(0.15)
     finally:
         service.stop()
+
+
+def test_every_slot_of_a_multislot_log_is_evaluated_offline(
+    personalizer: Service, tmp_path: Path
+) -> None:
+    """Each slot's decision is an event of the policy's log: the endpoint estimates candidates
+    on all of them and slot by slot, and ``sdm evaluate --slot`` on the export agrees."""
+    actions = [{"id": f"a{k}", "features": [{"topic": f"t{k % 3}"}]} for k in range(4)]
+    slots: list[dict[str, Any]] = [
+        {"id": "top", "features": [{"size": "L"}], "baselineAction": "a0"},
+        {"id": "bottom", "baselineAction": "a1"},
+    ]
+    with personalizer.client() as client:
+        for i in range(120):
+            body: dict[str, Any] = {
+                "contextFeatures": [{"user": {"tier": "gold" if i % 2 else "free"}}]
+            }
+            body |= {"actions": actions, "slots": slots, "eventId": f"offline-{i}"}
+            ranked = client.post(f"/personalizer/multislot/rank{PREVIEW}", json=body).json()
+            rewards = [
+                {"slotId": slot["id"], "value": float(slot["rewardActionId"] == "a2")}
+                for slot in ranked["slots"]
+            ]
+            url = f"/personalizer/multislot/events/offline-{i}/reward{PREVIEW}"
+            assert client.post(url, json={"reward": rewards}).status_code == 204
+        request: dict[str, Any] = {
+            "candidates": ["linucb:shared_model=true,label=fresh"],
+            "estimators": ["ips", "dr"],
+            "bootstrap": 20,
+            "seed": 1,
+        }
+        response = client.post("/v1/policies/personalizer/evaluate", json=request, timeout=120)
+        assert response.status_code == 200, response.text
+        served = response.json()
+        export = client.get("/v1/policies/personalizer/events").text
+    assert {"top", "bottom"} <= set(served["slots"])  # with the slots of other tests
+    for slot in ("top", "bottom"):
+        estimates = served["slots"][slot]["candidates"][0]["estimates"]
+        assert estimates["ips"]["n"] == 120 and estimates["dr"]["n"] == 120
+    assert served["candidates"][0]["estimates"]["ips"]["n"] >= 240  # and other tests' events
+
+    log = tmp_path / "events.jsonl"
+    log.write_text(export)
+    out = tmp_path / "bottom.json"
+    args = ["evaluate", "--log", str(log), "--context-dim", "128", "--slot", "bottom"]
+    args += ["--candidate", request["candidates"][0], "--estimators", "ips,dr"]
+    args += ["--bootstrap", "20", "--seed", "1", "--json", str(out), "--no-progress"]
+    result = CliRunner().invoke(cli, args)
+    assert result.exit_code == 0, result.output
+    # The same numbers, up to the last bits of sums that BLAS may order differently here.
+    assert_same(json.loads(out.read_text())["candidates"], served["slots"]["bottom"]["candidates"])
+
+
+def assert_same(ours: Any, theirs: Any) -> None:
+    if isinstance(theirs, dict):
+        assert isinstance(ours, dict) and set(ours) == set(theirs)
+        for key in theirs:
+            assert_same(ours[key], theirs[key])
+    elif isinstance(theirs, list):
+        assert isinstance(ours, list) and len(ours) == len(theirs)
+        for mine, reference in zip(ours, theirs, strict=True):
+            assert_same(mine, reference)
+    elif isinstance(theirs, float):
+        assert ours == pytest.approx(theirs, rel=1e-9, abs=1e-12)
+    else:
+        assert ours == theirs
