@@ -47,6 +47,9 @@ services:
       SDM_EVALUATE_MAX_EVENTS:
       SDM_EVALUATE_MIN_EVENTS:
       SDM_EVALUATE_TIMEOUT_SECONDS:
+      SDM_PERSONALIZER_POLICY:
+      SDM_PERSONALIZER_CONTEXT_DIM:
+      SDM_PERSONALIZER_MAX_ACTIONS:
     deploy:
       replicas: ${API_REPLICAS:-1}  # or `docker compose up -d --scale api=N`
     # No published port and no container_name: a fixed host port would make a second replica

@@ -392,6 +392,7 @@ def test_a_spec_is_a_learning_candidate() -> None:
         "lam": 1.0,
         "delta": 0.05,
         "alpha": 0.5,
+        "shared_model": False,
     }
     assert parse_candidate("ucb", arm_names=ARMS).label == "ucb"
     q = parse_candidate("qlearning:gamma=0.5", arm_names=ARMS, n_states=4)

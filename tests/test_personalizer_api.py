@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import time
 import uuid
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -28,13 +27,10 @@ PREVIEW = "?api-version=2022-09-01-preview"
 CLIENT_KEY, ADMIN_KEY = "client-key-1", "admin-key-1"
 
 
-@pytest.fixture(scope="module")
-def personalizer(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
-    """A fresh service: no policy exists until the first Personalizer call."""
-    service = Service(tmp_path_factory.mktemp("personalizer"))
-    service.start()
-    yield service
-    service.stop()
+@pytest.fixture
+def personalizer(embedded_service: Service) -> Service:
+    """This module's service (fresh: no policy exists until the first Personalizer call)."""
+    return embedded_service
 
 
 def articles(*kinds: str) -> list[dict[str, Any]]:

@@ -17,6 +17,7 @@ from typing import Any
 
 import httpx
 
+from loadtests.processes import alive
 from tests.servers import RedisServer, Service
 
 PROBLEM = "application/problem+json"
@@ -105,21 +106,13 @@ def embedded_redis_pid(data_dir: Path) -> int:
     return int(Path(settings["pidfile"]).read_text())
 
 
-def is_running(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
-
-
 def stop_with_embedded_redis(service: Service, redis_pid: int | None) -> tuple[float, bool]:
     """Stop ``service`` (SIGTERM; SIGKILL after 20 s): the seconds it took, and whether its
     embedded redis-server outlived it (it is ended if so)."""
     started = time.monotonic()
     service.stop()
     seconds = time.monotonic() - started
-    if redis_pid is None or not is_running(redis_pid):
+    if redis_pid is None or not alive(redis_pid):  # a zombie has exited
         return seconds, False
     os.kill(redis_pid, signal.SIGTERM)  # started for this test: not to be left behind
     return seconds, True

@@ -58,6 +58,10 @@ async def check_api_version(api_version: Annotated[str, Query(alias="api-version
         )
 
 
+#: What a reward, an activation or a reset answers: 204 and no body.
+NO_CONTENT: dict[str, Any] = {"status_code": 204, "response_class": Response}
+
+
 def outcome(status: str) -> Response:
     return Response(status_code=204, headers={"X-Sdm-Status": status})
 
@@ -70,7 +74,6 @@ def add_single_slot_routes(router: APIRouter) -> None:
         status_code=201,
         dependencies=[ClientKey],
         response_model=RankResponse,
-        responses=ERRORS,
         summary="Rank actions",
         description="The action to show (rewardActionId) and every action's probability. "
         "Excluded actions are ranked last with probability 0; the same eventId answers the "
@@ -88,10 +91,8 @@ def add_single_slot_routes(router: APIRouter) -> None:
 
     @router.post(
         "/events/{eventId}/reward",
-        status_code=204,
         dependencies=[ClientKey],
-        response_class=Response,
-        responses=ERRORS,
+        **NO_CONTENT,
         summary="Report the reward of a ranked event",
     )
     async def reward(event_id: EventIdPath, body: RewardRequest, loop: LoopDep) -> Response:
@@ -99,10 +100,8 @@ def add_single_slot_routes(router: APIRouter) -> None:
 
     @router.post(
         "/events/{eventId}/activate",
-        status_code=204,
         dependencies=[ClientKey],
-        response_class=Response,
-        responses=ERRORS,
+        **NO_CONTENT,
         summary="Activate an event ranked with deferActivation",
     )
     async def activate(event_id: EventIdPath, loop: LoopDep) -> Response:
@@ -113,7 +112,6 @@ def add_single_slot_routes(router: APIRouter) -> None:
         dependencies=[ClientKey],
         response_model=ServiceConfiguration,
         response_model_exclude_none=True,
-        responses=ERRORS,
         summary="Read the loop's settings",
     )
     async def read_configuration(loop: LoopDep) -> ServiceConfiguration:
@@ -124,7 +122,6 @@ def add_single_slot_routes(router: APIRouter) -> None:
         dependencies=[AdminKey],
         response_model=ServiceConfiguration,
         response_model_exclude_none=True,
-        responses=ERRORS,
         summary="Change the loop's settings",
         description="rewardWaitTime, defaultReward, rewardAggregation (earliest or sum) and "
         "explorationPercentage take effect for new events in every process within "
@@ -139,7 +136,6 @@ def add_single_slot_routes(router: APIRouter) -> None:
         "/configurations/policy",
         dependencies=[ClientKey],
         response_model=PolicyContract,
-        responses=ERRORS,
         summary="Read the learning settings",
     )
     async def read_policy(loop: LoopDep) -> PolicyContract:
@@ -149,7 +145,6 @@ def add_single_slot_routes(router: APIRouter) -> None:
         "/configurations/policy",
         dependencies=[AdminKey],
         response_model=PolicyContract,
-        responses=ERRORS,
         summary="Change the learning settings (not served)",
     )
     async def update_policy(body: PolicyContract) -> PolicyContract:
@@ -165,7 +160,6 @@ def add_single_slot_routes(router: APIRouter) -> None:
         "/configurations/policy",
         dependencies=[AdminKey],
         response_model=PolicyContract,
-        responses=ERRORS,
         summary="Reset the learning settings to the default",
     )
     async def reset_policy(loop: LoopDep) -> PolicyContract:
@@ -173,10 +167,8 @@ def add_single_slot_routes(router: APIRouter) -> None:
 
     @router.delete(
         "/model",
-        status_code=204,
         dependencies=[AdminKey],
-        response_class=Response,
-        responses=ERRORS,
+        **NO_CONTENT,
         summary="Reset the learned model",
     )
     async def reset_model(loop: LoopDep) -> Response:
@@ -191,7 +183,6 @@ def add_multislot_routes(router: APIRouter) -> None:
         dependencies=[ClientKey],
         response_model=MultiSlotRankResponse,
         response_model_exclude_none=True,
-        responses=ERRORS,
         summary="Rank actions for several slots",
         description="Slots are filled in order; an action goes to one slot at most.",
     )
@@ -204,10 +195,8 @@ def add_multislot_routes(router: APIRouter) -> None:
 
     @router.post(
         "/multislot/events/{eventId}/reward",
-        status_code=204,
         dependencies=[ClientKey],
-        response_class=Response,
-        responses=ERRORS,
+        **NO_CONTENT,
         summary="Report the rewards of some slots of a ranked event",
     )
     async def reward_slots(
@@ -220,22 +209,21 @@ def add_multislot_routes(router: APIRouter) -> None:
 
     @router.post(
         "/multislot/events/{eventId}/activate",
-        status_code=204,
         dependencies=[ClientKey],
-        response_class=Response,
-        responses=ERRORS,
+        **NO_CONTENT,
         summary="Activate every slot of an event ranked with deferActivation",
     )
     async def activate_slots(event_id: EventIdPath, loop: LoopDep) -> Response:
         return outcome(",".join(await loop.activate_slots(event_id)))
 
 
-v1 = APIRouter(prefix="/personalizer/v1.0", tags=["personalizer v1.0"])
+v1 = APIRouter(prefix="/personalizer/v1.0", tags=["personalizer v1.0"], responses=ERRORS)
 add_single_slot_routes(v1)
 preview = APIRouter(
     prefix="/personalizer",
     tags=[f"personalizer {API_VERSION}"],
     dependencies=[Depends(check_api_version)],
+    responses=ERRORS,
 )
 add_single_slot_routes(preview)
 add_multislot_routes(preview)
