@@ -482,3 +482,29 @@ def assert_same(ours: Any, theirs: Any) -> None:
         assert ours == pytest.approx(theirs, rel=1e-9, abs=1e-12)
     else:
         assert ours == theirs
+
+
+def test_the_loop_keeps_its_model_across_restarts_and_new_settings(tmp_path: Path) -> None:
+    """A restart keeps what the loop learned; the loop keeps the shape it was created with
+    even if SDM_PERSONALIZER_CONTEXT_DIM changes meanwhile, so its settings still update."""
+    request = {"actions": articles("News", "Sports"), "contextFeatures": [{"tod": "Noon"}]}
+    first = Service(tmp_path)
+    first.start()
+    try:
+        with first.client() as client:
+            ranked = rank(client, **request, eventId="before-restart")
+            client.post(f"{V1}/events/before-restart/reward", json={"value": 1})
+            learned = stats(client)["model_version"]
+    finally:
+        first.stop()
+    second = Service(tmp_path, env={"SDM_PERSONALIZER_CONTEXT_DIM": "32"})
+    second.start()
+    try:
+        with second.client() as client:
+            assert stats(client)["model_version"] == learned == 1
+            assert configure(client, explorationPercentage=0.3)["explorationPercentage"] == 0.3
+            assert rank(client, **request, eventId="before-restart") == ranked
+            assert client.get("/v1/policies/personalizer").json()["context_dim"] == 128
+            rank(client, **request)
+    finally:
+        second.stop()

@@ -28,6 +28,7 @@ and offline evaluation are those of any policy (``/v1/policies/personalizer/...`
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import uuid
 from collections.abc import Sequence
@@ -91,10 +92,8 @@ def seconds_of(duration: str, field: str) -> float:
         ) from None
 
 
-def loop_config(
-    settings: Settings, service: ServiceConfiguration, created_at: float | None = None
-) -> PolicyConfig:
-    """The sdm policy that runs a loop with the settings ``service`` (checked here)."""
+def loop_settings(service: ServiceConfiguration) -> dict[str, Any]:
+    """The policy settings of the loop settings ``service``, checked as Personalizer does."""
     wait = seconds_of(service.reward_wait_time, "rewardWaitTime")
     if not REWARD_WAIT_SECONDS[0] <= wait <= REWARD_WAIT_SECONDS[1]:
         raise invalid(
@@ -113,18 +112,25 @@ def loop_config(
     stored = service.model_copy(
         update={"last_configuration_edit_date": datetime.now(UTC), "learning_mode": "Online"}
     )
+    return {
+        "exploration": service.exploration_percentage,
+        "reward_wait_seconds": wait,
+        "default_reward": service.default_reward,
+        "reward_aggregation": service.reward_aggregation,
+        "personalizer": stored.model_dump(mode="json", by_alias=True, exclude_none=True),
+    }
+
+
+def loop_config(settings: Settings, service: ServiceConfiguration) -> PolicyConfig:
+    """A new loop's policy: LinUCB with a shared model over the actions' positions."""
     return PolicyConfig(
         name=settings.personalizer_policy,
         algorithm="linucb",
         arms=tuple(str(k) for k in range(settings.personalizer_max_actions)),
         context_dim=settings.personalizer_context_dim,
         params={"shared_model": True},
-        exploration=service.exploration_percentage,
-        reward_wait_seconds=wait,
-        default_reward=service.default_reward,
-        reward_aggregation=service.reward_aggregation,
-        created_at=time.time() if created_at is None else created_at,
-        personalizer=stored.model_dump(mode="json", by_alias=True, exclude_none=True),
+        created_at=time.time(),
+        **loop_settings(service),
     )
 
 
@@ -164,8 +170,8 @@ class PersonalizerLoop:
 
     async def configure(self, service: ServiceConfiguration) -> ServiceConfiguration:
         """New settings for the loop; decisions already made keep the wait they started."""
-        current = (await self.policy()).config
-        config = loop_config(self.settings, service, created_at=current.created_at)
+        current = (await self.policy()).config  # its model's shape stays what it was
+        config = dataclasses.replace(current, **loop_settings(service))
         await self.store.update_config(config)
         self.engine.forget(self.name)
         return service_configuration(config)
