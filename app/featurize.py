@@ -26,10 +26,17 @@ def context_vector(
         return None
     if context is None:
         raise bad_input(f"this policy needs a context of dimension {dim}", "context")
+    per_arm = [(config.n_arms, dim)] if config.kind == "linucb" else []
+    if config.shared_model and isinstance(context, Mapping):
+        raise bad_input(
+            f"this policy's model is shared by its arms: it needs one context row per arm, "
+            f"shape {list(per_arm[0])}",
+            "context",
+        )
     if isinstance(context, Mapping):
         return hash_features(context, dim)
     x = np.asarray(context, dtype=np.float64)
-    shapes = [(dim,)] + ([(config.n_arms, dim)] if config.kind == "linucb" else [])
+    shapes = per_arm if config.shared_model else [(dim,), *per_arm]
     if x.shape not in shapes:
         expected = " or ".join(str(list(shape)) for shape in shapes)
         raise bad_input(

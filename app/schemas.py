@@ -194,6 +194,7 @@ class RewardCounts(BaseModel):
     late: int = 0
     unknown: int = 0
     defaulted: int = 0
+    inactive: int = Field(0, description="Rewards for deferred decisions not activated.")
 
 
 class StateStats(BaseModel):

@@ -48,6 +48,12 @@ def hash_features(features: Mapping[str, FeatureValue], dim: int) -> NDArray[np.
 
 #: Personalizer-style features: a list of JSON objects, nested objects being namespaces.
 FeatureObjects = Sequence[Mapping[str, Any]]
+#: The largest magnitude of a feature value: squares of products of two stay far from overflow
+#: in LinUCB's ``A += x x^T``, and a larger value is a unit mistake more often than a signal.
+MAX_FEATURE_VALUE = 1e6
+#: The most crossed tokens one call builds (context and slot tokens times each action's, over
+#: all actions): the work is quadratic in the features sent, so it is bounded.
+MAX_CROSSED_TOKENS = 100_000
 
 
 def flatten_features(objects: FeatureObjects | None, prefix: str = "") -> dict[str, float]:
@@ -56,8 +62,9 @@ def flatten_features(objects: FeatureObjects | None, prefix: str = "") -> dict[s
     As Personalizer documents its features: a nested object's keys are joined with dots
     (``{"user": {"tier": "gold"}}`` is the token ``user.tier``; the object is a namespace); a
     string is one-hot (``user.tier=gold`` with value 1), and so is ``null`` (``name=null``); a
-    number or boolean is its value (false is 0); a list is each of its items, under ``name[i]``
-    for numbers; names starting with ``_`` are ignored. A token given twice adds up.
+    number or boolean is its value (false is 0; at most :data:`MAX_FEATURE_VALUE` in
+    magnitude); a list is each of its items, under ``name[i]`` for numbers; names starting with
+    ``_`` are ignored. A token given twice adds up.
 
     >>> flatten_features([{"user": {"tier": "gold", "visits": 3}}, {"mobile": True, "_id": 7}])
     {'user.tier=gold': 1.0, 'user.visits': 3.0, 'mobile': 1.0}
@@ -75,10 +82,12 @@ def flatten_features(objects: FeatureObjects | None, prefix: str = "") -> dict[s
             token = f"{name}={value}"
             tokens[token] = tokens.get(token, 0.0) + 1.0
         elif isinstance(value, bool | int | float):
-            number = float(value)
-            if not np.isfinite(number):
-                raise ValueError(f"feature {name!r} is not a finite number: {value!r}")
-            tokens[name] = tokens.get(name, 0.0) + number
+            if not abs(value) <= MAX_FEATURE_VALUE:  # also NaN, and ints too large for a float
+                raise ValueError(
+                    f"feature {name!r} is {str(value)[:40]}: feature values must be finite and "
+                    f"at most {MAX_FEATURE_VALUE:g} in magnitude (scale it)"
+                )
+            tokens[name] = tokens.get(name, 0.0) + float(value)
         elif isinstance(value, list | tuple):
             for i, item in enumerate(value):
                 add(name if isinstance(item, str) else f"{name}[{i}]", item)
@@ -105,7 +114,8 @@ def action_contexts(
     token with an action token (``c^a``), as Personalizer crosses every pair of namespaces by
     default. A multi-slot decision adds the slot's tokens and their products with the action's,
     so a page position can favour some kinds of action. ``actions`` are ``(id, features)``
-    pairs; the result has shape ``(len(actions), dim)``.
+    pairs; the result has shape ``(len(actions), dim)``. A ``ValueError`` beyond
+    :data:`MAX_CROSSED_TOKENS` products.
 
     >>> X = action_contexts([{"device": "mobile"}], [("news", [{"topic": "news"}]),
     ...     ("sport", [{"topic": "sport"}])], 64)
@@ -115,9 +125,15 @@ def action_contexts(
     context_tokens = flatten_features(context)
     slot_tokens = flatten_features(slot, "slot")
     shared = {"bias": 1.0, **context_tokens, **slot_tokens}
+    owned = [flatten_features(features, "action") for _, features in actions]
+    crossed = (len(context_tokens) + len(slot_tokens)) * sum(len(own) + 1 for own in owned)
+    if crossed > MAX_CROSSED_TOKENS:
+        raise ValueError(
+            f"{crossed} crossed features (context and slot features times each action's); at "
+            f"most {MAX_CROSSED_TOKENS}: send fewer features"
+        )
     rows = np.zeros((len(actions), dim))
-    for k, (action_id, features) in enumerate(actions):
-        own = flatten_features(features, "action")
+    for k, ((action_id, _), own) in enumerate(zip(actions, owned, strict=True)):
         own[f"action.id={action_id}"] = 1.0
         tokens = {**shared, **own}
         for first in (context_tokens, slot_tokens):

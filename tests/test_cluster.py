@@ -140,6 +140,7 @@ def test_the_api_end_to_end_on_policies_of_every_node(
                 "late": 1,
                 "unknown": 1,
                 "defaulted": 2,
+                "inactive": 0,
             }, name
             assert stats["decisions"] == 3 and stats["model_version"] == 3
             assert sum(arm["n"] for arm in stats["arms"].values()) == 3
@@ -517,6 +518,7 @@ def test_no_reward_is_lost_or_learned_twice_on_a_cluster(
             "late": answers["late"],
             "unknown": GHOSTS_PER_POLICY,
             "defaulted": len(mine) - learned_once,
+            "inactive": 0,
         }
         assert stats[name]["decisions"] == stats[name]["model_version"] == len(mine)
 

@@ -195,7 +195,8 @@ def test_deferred_activation_default_rewards_and_aggregation(personalizer: Servi
     - a deferred event ignores rewards until activated, and activated without a reward learns
       the default reward; never activated, it is never learned; activated after its wait
       (which starts at the rank, as Personalizer's does) it stays inactive;
-    - with aggregation "sum", every reward within the wait is added up and learned at its end.
+    - with aggregation "sum", every reward within the wait is added up (in float64) and learned
+      at its end, even if the setting changes meanwhile: an event keeps its aggregation.
     """
     with personalizer.client() as client:
         configure(client, rewardWaitTime="PT5S", defaultReward=-0.25, rewardAggregation="earliest")
@@ -225,8 +226,10 @@ def test_deferred_activation_default_rewards_and_aggregation(personalizer: Servi
         assert reward("no-such-event", 1.0) == "unknown"  # Personalizer answers 204 too
         configure(client, rewardAggregation="sum")
         summed = rank(client)["eventId"]
-        assert reward(summed, 0.25) == "accepted" and reward(summed, 0.5) == "accepted"
         summed_deferred = rank(client, deferActivation=True)["eventId"]
+        assert reward(summed, 0.1) == "accepted"
+        configure(client, rewardAggregation="earliest")  # events keep the aggregation they had
+        assert reward(summed, 0.2) == "accepted"
         assert activate(summed_deferred) == "activated"
         assert reward(summed_deferred, 0.125) == "accepted"
         assert reward(summed_deferred, 0.0625) == "accepted"
@@ -252,7 +255,7 @@ def test_deferred_activation_default_rewards_and_aggregation(personalizer: Servi
             activated: (-0.25, "defaulted"),
             never: (None, "pending"),
             silent: (-0.25, "defaulted"),
-            summed: (0.75, "accepted"),
+            summed: (0.1 + 0.2, "accepted"),  # float64: 0.30000000000000004
             summed_deferred: (0.1875, "accepted"),
         }
         assert events[rewarded]["duplicate_rewards"] == 1
@@ -267,7 +270,8 @@ def test_deferred_activation_default_rewards_and_aggregation(personalizer: Servi
             arm["reward_sum"] for arm in before["arms"].values()
         )
         assert learned == 5  # never and too_late were not learned
-        assert earned == pytest.approx(1.0 - 0.25 - 0.25 + 0.75 + 0.1875)
+        assert earned == pytest.approx(1.0 - 0.25 - 0.25 + 0.3 + 0.1875)
+        assert after["rewards"]["inactive"] - before["rewards"]["inactive"] == 3
         assert after["model_version"] - before["model_version"] == 5
 
 
@@ -335,6 +339,45 @@ def test_bad_requests_get_personalizers_error_body_and_change_nothing(
                 {"actions": articles("News"), "excludedActions": ["NewsArticle"]},
                 "InvalidRankRequest",
                 "excludedActions",
+            ),
+            (
+                f"{V1}/rank",
+                {"actions": articles("News"), "contextFeatures": [{"n": 1e160}]},
+                "InvalidRankRequest",
+                "contextFeatures",
+            ),
+            (
+                f"{V1}/rank",
+                {"actions": articles("News"), "contextFeatures": [{"n": 10**400}]},
+                "InvalidRankRequest",
+                "contextFeatures",
+            ),
+            (
+                f"{V1}/rank",
+                {
+                    "actions": [{"id": "a", "features": [{f"f{i}": 1 for i in range(400)}]}],
+                    "contextFeatures": [{f"c{i}": 1 for i in range(400)}],
+                },
+                "InvalidRankRequest",
+                "contextFeatures",
+            ),
+            (
+                f"{V1}/rank",
+                {"actions": articles("News"), "eventId": "a/b"},
+                "InvalidRankRequest",
+                "eventId",
+            ),
+            (
+                f"/personalizer/multislot/rank{PREVIEW}",
+                {
+                    "actions": articles("News", "Sports"),
+                    "slots": [
+                        {"id": "one", "baselineAction": "NewsArticle"},
+                        {"id": "two", "baselineAction": "SportsArticle", "features": [{"v": 1e9}]},
+                    ],
+                },
+                "InvalidRankRequest",
+                "contextFeatures",
             ),
             (f"{V1}/events/x/reward", {"value": 2}, "InvalidRewardRequest", "value"),
             (f"{V1}/events/x/reward", {"value": "high"}, "InvalidRewardRequest", "value"),
@@ -508,3 +551,21 @@ def test_the_loop_keeps_its_model_across_restarts_and_new_settings(tmp_path: Pat
             rank(client, **request)
     finally:
         second.stop()
+
+
+def test_the_loops_policy_decided_through_the_v1_api(personalizer: Service) -> None:
+    """The loop's policy is an ordinary one: v1 decide takes one context row per position
+    (its model is shared by them), refuses a dict, and an eventId it used cannot be ranked."""
+    with personalizer.client() as client:
+        rank(client)  # the loop exists
+        policy = client.get("/v1/policies/personalizer").json()
+        rows = [[0.0] * policy["context_dim"] for _ in policy["arms"]]
+        rows[0][0] = 1.0
+        decided = client.post("/v1/policies/personalizer/decide", json={"context": rows})
+        assert decided.status_code == 200, decided.text
+        event_id = decided.json()["event_id"]
+        one_row = {"context": {"tier": "gold"}}
+        refused = client.post("/v1/policies/personalizer/decide", json=one_row)
+        assert refused.status_code == 422 and refused.json()["field"] == "context"
+        again = client.post(f"{V1}/rank", json={"actions": articles("News"), "eventId": event_id})
+        assert_error(again, 400, "InvalidRankRequest")

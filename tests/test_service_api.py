@@ -108,6 +108,7 @@ def test_duplicate_late_and_default_rewards(service: Service) -> None:
             "late": 1,
             "unknown": 0,
             "defaulted": 2,
+            "inactive": 0,
         }
         assert sum(arm["n"] for arm in stats["arms"].values()) == 3  # 1 reward + 2 defaults
         assert sum(arm["reward_sum"] for arm in stats["arms"].values()) == 1 - 2

@@ -7,7 +7,8 @@ the export, so both give the same numbers. Memory stays flat (the estimators str
 and a run longer than ``SDM_EVALUATE_TIMEOUT_SECONDS`` is stopped with a 503.
 
 A log of multi-slot Personalizer decisions is evaluated as a whole (every slot's decision is an
-event) and slot by slot, under ``slots``; ``slot`` evaluates one slot alone.
+event) and slot by slot, under ``slots`` (the :data:`MAX_SLOTS` most frequent slots with at
+least ``SDM_EVALUATE_MIN_EVENTS`` rewarded decisions); ``slot`` evaluates one slot alone.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import asyncio
 import json
 import tempfile
 import time
+from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
@@ -30,12 +32,15 @@ from app.auth import AdminKey
 from app.errors import ProblemError, bad_input, policy_not_found
 from app.policy_config import PolicyConfig
 from app.schemas import PolicyName
+from app.settings import Settings
 from app.store.redis_store import RedisStore
 from sdm_core.ope.evaluate import DEFAULT_BANDIT, DEFAULT_SEQUENTIAL, evaluate, reports_document
 from sdm_core.ope.logs import LogFormatError, LoggedEvents, read_jsonl
 from sdm_core.ope.targets import Candidate, parse_candidate
 
 router = APIRouter(prefix="/v1/policies", tags=["evaluation"])
+#: The most slots of a multi-slot log evaluated one by one (each is a pass over the log).
+MAX_SLOTS = 20
 
 CandidateConfig = Annotated[
     str | dict[str, Any],
@@ -112,7 +117,9 @@ async def evaluate_policy(
     limit = min(body.max_events or settings.evaluate_max_events, settings.evaluate_max_events)
     with tempfile.TemporaryDirectory(prefix="sdm-evaluate-") as directory:
         log = Path(directory) / "events.jsonl"
-        rewarded, slots = await export_log(store, name, log, limit)
+        rewarded, by_slot_count = await export_log(store, name, log, limit)
+        if body.slot is not None:
+            rewarded = by_slot_count[body.slot]
         if rewarded < settings.evaluate_min_events:
             raise ProblemError(
                 422,
@@ -124,11 +131,12 @@ async def evaluate_policy(
         candidates = [await resolve_candidate(store, config, c) for c in body.candidates]
         deadline = time.monotonic() + settings.evaluate_timeout_seconds
         by_slot: dict[str, list[Any]] = {}
+        slots = [] if body.slot is not None else slots_to_evaluate(by_slot_count, settings)
         try:
             reports = await asyncio.to_thread(
                 run_evaluation, log, config, candidates, body, deadline, body.slot
             )
-            for slot in () if body.slot is not None else slots:
+            for slot in slots:
                 by_slot[slot] = await asyncio.to_thread(
                     run_evaluation, log, config, candidates, body, deadline, slot
                 )
@@ -155,18 +163,27 @@ async def evaluate_policy(
     return document
 
 
-async def export_log(store: RedisStore, name: str, path: Path, limit: int) -> tuple[int, list[str]]:
+async def export_log(
+    store: RedisStore, name: str, path: Path, limit: int
+) -> tuple[int, Counter[str]]:
     """Write the joined log to ``path``: the number of decisions with a learned reward, and the
-    slots of multi-slot decisions among them."""
-    rewarded, slots = 0, dict[str, None]()
+    number of them in each slot of multi-slot ranks."""
+    rewarded, slots = 0, Counter[str]()
     with path.open("w") as file:
         async for record in joined_records(store, name, limit):
             file.write(json.dumps(record) + "\n")  # the lines GET .../events exports
             if record["reward_status"] in ("accepted", "defaulted"):
                 rewarded += 1
                 if "slot_id" in record:
-                    slots[record["slot_id"]] = None
-    return rewarded, list(slots)
+                    slots[record["slot_id"]] += 1
+    return rewarded, slots
+
+
+def slots_to_evaluate(counts: Counter[str], settings: Settings) -> list[str]:
+    """The slots evaluated one by one: the :data:`MAX_SLOTS` most frequent of those with at
+    least ``SDM_EVALUATE_MIN_EVENTS`` rewarded decisions (slot ids come from clients)."""
+    frequent = counts.most_common(MAX_SLOTS)
+    return [slot for slot, n in frequent if n >= settings.evaluate_min_events]
 
 
 async def resolve_candidate(

@@ -197,8 +197,9 @@ class PersonalizerLoop:
         """Rank ``actions``: the event id, the ranking, and the action to show."""
         cached = await self.policy()
         check_actions(actions, cached.config)
+        x = contexts(cached.config, context, actions)
         event_id = event_id or uuid.uuid4().hex
-        record = await self.decide(cached, event_id, context, actions, set(excluded), deferred)
+        record = await self.decide(cached, event_id, context, actions, x, set(excluded), deferred)
         ranking = [RankedAction.model_validate(item) for item in record["ranking"]]
         return event_id, ranking, record["arm"]
 
@@ -211,15 +212,17 @@ class PersonalizerLoop:
         deferred: bool,
     ) -> tuple[str, list[tuple[str, str | None]]]:
         """Fill ``slots`` in order: the event id and each slot's action (``None`` when every
-        action is taken or excluded)."""
+        action is taken or excluded). Every slot's input is checked before anything is
+        written; the same eventId again answers the slots already recorded as they were."""
         cached = await self.policy()
         check_actions(actions, cached.config)
         check_slots(slots, actions)
+        rows = [contexts(cached.config, context, actions, slot) for slot in slots]
         event_id = event_id or uuid.uuid4().hex
         await self.store.remember_slots(cached.config, event_id, [slot.id for slot in slots])
         taken: set[str] = set()
         chosen: list[tuple[str, str | None]] = []
-        for slot in slots:
+        for slot, x in zip(slots, rows, strict=True):
             excluded = taken | set(slot.excluded_actions or ())
             if all(action.id in excluded for action in actions):
                 chosen.append((slot.id, None))
@@ -229,6 +232,7 @@ class PersonalizerLoop:
                 slot_event(event_id, slot.id),
                 context,
                 actions,
+                x,
                 excluded,
                 deferred,
                 slot=slot,
@@ -244,26 +248,18 @@ class PersonalizerLoop:
         event_id: str,
         context: list[dict[str, Any]] | None,
         actions: Sequence[RankableAction],
+        x: np.ndarray,
         excluded: set[str],
         deferred: bool,
         slot: SlotRequest | None = None,
         multislot_event_id: str | None = None,
     ) -> dict[str, Any]:
-        """One decision among ``actions``, recorded; the stored one if ``event_id`` exists."""
+        """One decision among ``actions`` (their rows ``x``), recorded; the stored one if
+        ``event_id`` was ranked before."""
         config, policy = cached.config, cached.policy
-        assert isinstance(policy, LinUCB) and config.context_dim is not None
+        assert isinstance(policy, LinUCB)
         ids = [action.id for action in actions]
         m = len(ids)
-        x = np.zeros((config.n_arms, config.context_dim))
-        try:
-            x[:m] = action_contexts(
-                context,
-                [(action.id, action.features) for action in actions],
-                config.context_dim,
-                None if slot is None else slot.features,
-            )
-        except ValueError as error:
-            raise invalid("InvalidRankRequest", str(error), "contextFeatures") from None
         eligible = np.zeros(config.n_arms, dtype=bool)
         eligible[:m] = [action_id not in excluded for action_id in ids]
         if not eligible.any():
@@ -303,6 +299,13 @@ class PersonalizerLoop:
             )
         except (RedisConnectionError, RedisTimeoutError):
             raise storage_unavailable(event_id) from None
+        if stored is not None and "ranking" not in stored:
+            raise invalid(
+                "InvalidRankRequest",
+                f"eventId {event_id!r} was decided by POST /v1/policies/{config.name}/decide, "
+                "not ranked; use another eventId",
+                "eventId",
+            )
         if stored is not None:
             return stored
         metrics.DECISIONS.labels(policy=config.name, arm=str(decision.arm)).inc()
@@ -332,6 +335,26 @@ class PersonalizerLoop:
         if slots is None:
             return ["unknown"]
         return [await self.store.activate(config, slot_event(event_id, slot)) for slot in slots]
+
+
+def contexts(
+    config: PolicyConfig,
+    context: list[dict[str, Any]] | None,
+    actions: Sequence[RankableAction],
+    slot: SlotRequest | None = None,
+) -> np.ndarray:
+    """The rows ``x_{t,k}`` of the actions, one per position (zeros past the actions), or a
+    400 for features the model cannot learn from."""
+    assert config.context_dim is not None
+    x = np.zeros((config.n_arms, config.context_dim))
+    pairs = [(action.id, action.features) for action in actions]
+    try:
+        x[: len(actions)] = action_contexts(
+            context, pairs, config.context_dim, None if slot is None else slot.features
+        )
+    except ValueError as error:
+        raise invalid("InvalidRankRequest", str(error), "contextFeatures") from None
+    return x
 
 
 def slot_event(event_id: str, slot_id: str) -> str:

@@ -123,9 +123,10 @@ def add_single_slot_routes(router: APIRouter) -> None:
         response_model=ServiceConfiguration,
         response_model_exclude_none=True,
         summary="Change the loop's settings",
-        description="rewardWaitTime, defaultReward, rewardAggregation (earliest or sum) and "
-        "explorationPercentage take effect for new events in every process within "
-        "SDM_MODEL_REFRESH_SECONDS; the other fields are kept and returned.",
+        description="rewardWaitTime, rewardAggregation (earliest or sum) and "
+        "explorationPercentage take effect for new events, and defaultReward for every wait "
+        "that ends after the change, in every process within SDM_MODEL_REFRESH_SECONDS; the "
+        "other fields are kept and returned.",
     )
     async def update_configuration(
         body: ServiceConfiguration, loop: LoopDep

@@ -12,6 +12,8 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 Id = Annotated[str, StringConstraints(min_length=1, max_length=256)]
+#: Event and slot ids go in URL paths and name a slot's event ``<eventId>/<slotId>``: no "/".
+PathId = Annotated[str, StringConstraints(min_length=1, max_length=256, pattern=r"^[^/]+$")]
 #: Personalizer's feature lists: JSON objects, nested objects being namespaces.
 Features = list[dict[str, Any]]
 #: Rewards and the default reward: "must be between -1 and 1".
@@ -49,7 +51,7 @@ class RankRequest(Body):
     context_features: Features | None = Field(None, alias="contextFeatures")
     actions: list[RankableAction] = Field(min_length=1)
     excluded_actions: list[str] | None = Field(None, alias="excludedActions")
-    event_id: Id | None = Field(None, alias="eventId")
+    event_id: PathId | None = Field(None, alias="eventId")
     defer_activation: bool = Field(False, alias="deferActivation")
 
 
@@ -69,7 +71,7 @@ class RewardRequest(Body):
 
 
 class SlotRequest(Body):
-    id: Id
+    id: PathId
     features: Features | None = None
     excluded_actions: list[str] | None = Field(None, alias="excludedActions")
     baseline_action: Id = Field(alias="baselineAction")
@@ -79,7 +81,7 @@ class MultiSlotRankRequest(Body):
     context_features: Features | None = Field(None, alias="contextFeatures")
     actions: list[RankableAction] = Field(min_length=1)
     slots: list[SlotRequest] = Field(min_length=1)
-    event_id: Id | None = Field(None, alias="eventId")
+    event_id: PathId | None = Field(None, alias="eventId")
     defer_activation: bool = Field(False, alias="deferActivation")
 
 
@@ -94,7 +96,7 @@ class MultiSlotRankResponse(Body):
 
 
 class SlotReward(Body):
-    slot_id: Id = Field(alias="slotId")
+    slot_id: PathId = Field(alias="slotId")
     value: RewardValue
 
 

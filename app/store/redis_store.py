@@ -13,9 +13,9 @@ Cluster slot::
     sdm:{name}:pending    zset    event ids awaiting a reward, scored by their deadline (ms)
     sdm:{name}:ev:<id>    hash    one decision: arm, packed context (or state id and session
                                   key), deadline, epoch, state (pending, inactive until
-                                  activated, rewarded, defaulted), the summed reward (reward
-                                  aggregation 'sum'), the decision as JSON; expires
-                                  after the reward wait plus the retention time
+                                  activated, rewarded, defaulted), its reward aggregation
+                                  (fixed at the decision) and summed reward, the decision as
+                                  JSON; expires after the reward wait plus the retention time
     sdm:{name}:session:<id> hash  one session (Q-learning): status, pending event, expected
                                   state, steps, return, epoch; expires like its last event
     sdm:{name}:slots:<id> string  the slot ids of a multi-slot rank (JSON), for its Activate;
@@ -199,6 +199,7 @@ class RedisStore:
         self._reward = client.register_script(load_script("reward"))
         self._expire = client.register_script(load_script("expire"))
         self._activate = client.register_script(load_script("activate"))
+        self._update = client.register_script(load_script("update"))
         self._step_decide = client.register_script(load_script("step_decide"))
         self._step_reward = client.register_script(load_script("step_reward"))
 
@@ -265,11 +266,7 @@ class RedisStore:
         """Replace the settings of an existing policy; every process rereads them at its next
         model refresh (the model's ``revision`` moves)."""
         keys = PolicyKeys(config.name)
-        async with self.client.pipeline(transaction=True) as pipe:
-            pipe.set(keys.config, config.to_json(), xx=True)
-            pipe.hincrby(keys.model, "revision", 1)
-            updated, _ = await pipe.execute()
-        if not updated:
+        if not await self._update(keys=[keys.config, keys.model], args=[config.to_json()]):
             raise PolicyNotFoundError(config.name)
 
     async def get_config(self, name: str) -> PolicyConfig | None:
@@ -375,6 +372,7 @@ class RedisStore:
                 json.dumps(decision, allow_nan=False),
                 self.log_cap,
                 "1" if deferred else "0",
+                config.reward_aggregation,
             ],
         )
         outcome = result[0].decode()
@@ -389,7 +387,8 @@ class RedisStore:
         self, config: PolicyConfig, event_id: str, reward: float
     ) -> tuple[RewardStatus | Literal["unknown"], int | None]:
         """Join ``reward`` to its event; learn it if it is the first within the reward wait
-        (or, with reward aggregation ``sum``, add it to the rewards learned at the deadline).
+        (or, if the event was decided with reward aggregation ``sum``, add it to the rewards
+        learned at the deadline).
 
         Returns the outcome and, unless the event is unknown, the index of its arm.
         """
@@ -397,13 +396,7 @@ class RedisStore:
         keys = PolicyKeys(name)
         result = await self._reward(
             keys=[keys.model, keys.event(event_id), keys.pending, keys.log, keys.counters],
-            args=[
-                event_id,
-                json_number(reward),
-                self.log_cap,
-                json.dumps(event_id),
-                config.reward_aggregation,
-            ],
+            args=[event_id, json_number(reward), self.log_cap, json.dumps(event_id)],
         )
         status: RewardStatus | Literal["unknown", "missing"] = text(result[0])  # type: ignore[assignment]
         if status == "missing":
@@ -428,10 +421,11 @@ class RedisStore:
     async def remember_slots(
         self, config: PolicyConfig, event_id: str, slot_ids: list[str]
     ) -> None:
-        """Keep the slot ids of a multi-slot rank as long as its events live."""
+        """Keep the slot ids of a multi-slot rank as long as its events live (the first rank's,
+        if the eventId comes again)."""
         ttl_ms = int(config.reward_wait_seconds * 1000) + self.retention_ms
         key = f"{PolicyKeys(config.name).prefix}:slots:{event_id}"
-        await self.client.set(key, json.dumps(slot_ids), px=ttl_ms)
+        await self.client.set(key, json.dumps(slot_ids), px=ttl_ms, nx=True)
 
     async def remembered_slots(self, config: PolicyConfig, event_id: str) -> list[str] | None:
         slots = await self.client.get(f"{PolicyKeys(config.name).prefix}:slots:{event_id}")

@@ -1,14 +1,17 @@
 -- Join a reward to its decision and learn it at most once, only within the reward wait.
 -- KEYS: model, event, pending, log, counters
--- ARGV: event_id, reward (a JSON number), log cap, event_id as a JSON string, aggregation:
---       'earliest' (the first reward is learned at once, later ones are duplicates) or 'sum'
---       (every reward within the wait is added up; expire.lua learns the sum at the deadline)
+-- ARGV: event_id, reward (a JSON number), log cap, event_id as a JSON string
+-- The event's aggregation, fixed when it was decided: 'earliest' (the first reward is learned at
+-- once, later ones are duplicates) or 'sum' (every reward within the wait is added up, in
+-- float64 as sdm_core would; expire.lua learns the sum at the deadline).
 -- Returns {status, version, arm} with status accepted | duplicate | late | inactive (a deferred
 -- decision not activated: ignored), or {'unknown'}, {'missing'}.
 if redis.call('EXISTS', KEYS[1]) == 0 then
   return {'missing'}
 end
-local event = redis.call('HMGET', KEYS[2], 'state', 'deadline', 'epoch', 'arm', 'x')
+local event = redis.call('HMGET', KEYS[2], 'state', 'deadline', 'epoch', 'arm', 'x',
+  'aggregation', 'sum')
+local summed = event[6] == 'sum'
 if not event[1] or event[3] ~= redis.call('HGET', KEYS[1], 'epoch') then
   redis.call('HINCRBY', KEYS[5], 'unknown', 1)  -- never decided, expired, or before a reset
   return {'unknown'}
@@ -21,9 +24,10 @@ elseif event[1] == 'rewarded' then
   status = 'duplicate'
 elseif event[1] == 'defaulted' or now > tonumber(event[2]) then
   status = 'late'
-elseif ARGV[5] == 'sum' then
+elseif summed then
   status = 'accepted'
-  redis.call('HINCRBYFLOAT', KEYS[2], 'sum', ARGV[2])
+  local total = tonumber(event[7] or '0') + tonumber(ARGV[2])
+  redis.call('HSET', KEYS[2], 'sum', string.format('%.17g', total))  -- reads back exactly
 else
   status = 'accepted'
   learn(KEYS[1], tonumber(event[4]), tonumber(ARGV[2]), event[5])
@@ -32,6 +36,6 @@ else
 end
 redis.call('HINCRBY', KEYS[5], status, 1)
 local logged = status
-if ARGV[5] == 'sum' and status == 'accepted' then logged = 'received' end  -- learned later
+if summed and status == 'accepted' then logged = 'received' end  -- learned at the deadline
 log_outcome(KEYS[4], ARGV[3], ARGV[4], ARGV[2], logged, now)
 return {status, redis.call('HGET', KEYS[1], 'version'), event[4]}
