@@ -441,6 +441,7 @@ def test_no_reward_is_lost_or_learned_twice(backend: str, tmp_path: Path) -> Non
             "late": answers["late"],
             "unknown": sum(1 for s in strays if s.policy == name),
             "defaulted": len(mine) - learned_once,
+            "inactive": 0,
         }
         assert counters["accepted"] + counters["defaulted"] == stats[name]["decisions"] == len(mine)
         assert stats[name]["model_version"] == len(mine)  # one learning step per decision

@@ -22,7 +22,7 @@ from sdm_core import dp
 from sdm_core.envs import LandingPageMDP
 from tests.servers import RedisServer, Service, running, wait_until
 
-EPISODES_PER_CLIENT = 750
+EPISODES_PER_CLIENT = 1250
 CLIENTS = 4
 ABANDON = 0.1  # the share of visitors who vanish before some step's reward
 REPEAT = 0.05  # the share of rewards a client sends twice
@@ -140,9 +140,10 @@ def test_sessions_over_http_learn_toward_the_optimum_and_lose_no_step(
     assert sum(arm["n"] for arm in stats["arms"].values()) == updates
 
     # Learning: from an arbitrary start (1.8 per visitor) to at least 75% of the optimum
-    # (11.33) and above the myopic policy (7.77). Offline, the same settings reach 9.7 to 10.8
-    # after 3000 episodes on four seeds; thread interleaving changes the order of updates, not
-    # what Q-learning converges to, so 8.5 leaves a margin of more than one unit.
+    # (11.33) and above the myopic policy (7.77). Thread interleaving and each worker's model
+    # refresh change the order of updates, so runs differ: over HTTP, 5,000 sessions reached
+    # 9.9 to 11.1 in four runs; 3,000 reached 7.9 to 10.7 and failed this bound twice in five
+    # (early on, the greedy action of a rarely visited state still flips).
     learned = greedy_value(stats, env)
     print(
         f"{tally['sessions']} sessions in {elapsed:.1f} s; greedy value {start:.2f} -> "
