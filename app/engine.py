@@ -17,7 +17,7 @@ import logging
 import time
 import uuid
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from redis.exceptions import ConnectionError as RedisConnectionError
@@ -101,22 +101,33 @@ class DecisionEngine:
         eligible = eligible_mask(config, request.excluded_arms)
         event_id = request.event_id or uuid.uuid4().hex
         decision = cached.policy.select(x, EventDraw(event_id), eligible)
-        arm = config.arms[decision.arm]
         record = decision_record(cached, event_id, decision, request, context=request.context)
         learned_x = None
         if config.kind == "linucb" and x is not None:
             learned_x = x[decision.arm] if x.ndim == 2 else x
+        return decide_response(await self.record(config, decision.arm, learned_x, record))
+
+    async def record(
+        self,
+        config: PolicyConfig,
+        arm: int,
+        learned_x: np.ndarray | None,
+        record: dict[str, Any],
+        deferred: bool = False,
+    ) -> dict[str, Any]:
+        """Store a bandit decision (its event id is ``record["event_id"]``): the record as it
+        now stands, this one or the one stored before under the same event id."""
+        event_id = record["event_id"]
         try:
             stored = await self.store.record_decision(
-                config, event_id, decision.arm, learned_x, record
+                config, event_id, arm, learned_x, record, deferred=deferred
             )
         except (RedisConnectionError, RedisTimeoutError):
             raise storage_unavailable(event_id) from None
         if stored is not None:  # this event id was decided before: the same answer
-            record = stored
-        else:
-            metrics.DECISIONS.labels(policy=name, arm=arm).inc()
-        return decide_response(record)
+            return stored
+        metrics.DECISIONS.labels(policy=config.name, arm=config.arms[arm]).inc()
+        return record
 
     async def decide_step(self, cached: CachedPolicy, request: DecideRequest) -> DecideResponse:
         """One step of a session: the epsilon-greedy action for its state (notes §9.2.1)."""
@@ -157,7 +168,9 @@ class DecisionEngine:
         reward: float,
         next_state: int | None = None,
         done: bool = False,
-    ) -> RewardStatus:
+    ) -> RewardStatus | Literal["unknown"]:
+        """The outcome of a reward: ``unknown`` for an event never decided or expired (nothing
+        changes; the v1 route answers 404 for it, the Personalizer routes 204)."""
         cached = await self.cached_policy(name)
         config, policy = cached.config, cached.policy
         if config.kind == "qlearning":
@@ -168,11 +181,9 @@ class DecisionEngine:
         bernoulli = isinstance(policy, ThompsonSampling) and policy.likelihood == "bernoulli"
         if bernoulli and not 0.0 <= reward <= 1.0:
             raise bad_input("bernoulli Thompson sampling learns rewards in [0, 1]", "reward")
-        status, arm = await self.store.record_reward(config, event_id, reward)
+        status, arm = await self.store.record_reward(config.name, event_id, reward)
         arm_name = "" if arm is None else config.arms[arm]
         metrics.REWARDS.labels(policy=name, arm=arm_name, status=status).inc()
-        if status == "unknown":
-            raise event_not_found(name, event_id)
         return status
 
     async def reward_step(
@@ -182,7 +193,7 @@ class DecisionEngine:
         reward: float,
         next_state: int | None,
         done: bool,
-    ) -> RewardStatus:
+    ) -> RewardStatus | Literal["unknown"]:
         """A session step's reward and where it led: the next state, or the end (``done``)."""
         if (next_state is None) == (not done):
             raise bad_input(
@@ -207,8 +218,6 @@ class DecisionEngine:
             )
         arm_name = "" if arm is None else config.arms[arm]
         metrics.REWARDS.labels(policy=config.name, arm=arm_name, status=status).inc()
-        if status == "unknown":
-            raise event_not_found(config.name, event_id)
         return status
 
     async def apply_due_defaults(self) -> int:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
-import time
+import timeit
 from collections.abc import Callable
 
 import numpy as np
@@ -80,12 +80,8 @@ def ucb_library(rewards: np.ndarray) -> list[int]:
 
 
 def best_time(run: Callable[[], list[int]], repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - start)
-    return min(times)
+    """The fastest of ``repeats`` runs, in seconds."""
+    return min(timeit.repeat(run, number=1, repeat=repeats))
 
 
 def main() -> None:

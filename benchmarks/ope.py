@@ -28,7 +28,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import time
+import timeit
 from collections.abc import Callable
 from typing import Any
 
@@ -144,12 +144,8 @@ def bootstrap_reference(contributions: FloatArray, seed: int = 0) -> tuple[float
 
 
 def best_time(run: Callable[[], Any], repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - start)
-    return min(times)
+    """The fastest of ``repeats`` runs, in seconds."""
+    return min(timeit.repeat(run, number=1, repeat=repeats))
 
 
 def main() -> None:

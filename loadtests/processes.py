@@ -15,7 +15,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import httpx
@@ -119,18 +119,27 @@ def redis_cpu_seconds(url: str) -> float | None:
     return sum(float(info.get(key, 0.0)) for key in keys)
 
 
-def wait_until(check: Callable[[], bool], timeout: float, what: str) -> None:
+def wait_until(
+    check: Callable[[], object],
+    timeout: float,
+    what: str,
+    ignore: tuple[type[BaseException], ...] = (httpx.HTTPError, OSError),
+    every: float = 0.1,
+) -> None:
+    """Call ``check`` every ``every`` seconds until it is true (errors in ``ignore`` count as
+    not yet); a ``TimeoutError`` naming ``what`` after ``timeout`` seconds."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        with contextlib.suppress(httpx.HTTPError, OSError):
+        with contextlib.suppress(*ignore):
             if check():
                 return
-        time.sleep(0.1)
+        time.sleep(every)
     raise TimeoutError(f"{what} not ready after {timeout:.0f} s")
 
 
 class Service:
-    """``sdm serve`` on a free loopback port, in its own session, logging to ``log``."""
+    """``sdm serve`` on a free loopback port, in its own session, logging to ``log``, with the
+    settings ``env`` (``SDM_*`` variables; the caller's own are not passed on)."""
 
     def __init__(
         self,
@@ -138,12 +147,12 @@ class Service:
         log: Path,
         workers: int,
         redis_url: str | None,
-        api_keys: str,
+        env: Mapping[str, str],
     ) -> None:
         self.data_dir, self.log, self.workers, self.redis_url = data_dir, log, workers, redis_url
-        self.port = free_port()
+        self.port = 0  # chosen at start, so that servers made before it cannot take it
         self.env = {k: v for k, v in os.environ.items() if not k.startswith("SDM_")}
-        self.env["SDM_API_KEYS"] = api_keys
+        self.env.update(env)
         self.process: subprocess.Popen[bytes] | None = None
         self.redis_pid: int | None = None
 
@@ -152,6 +161,8 @@ class Service:
         return f"http://127.0.0.1:{self.port}"
 
     def start(self, timeout: float = 60.0) -> None:
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        self.port = free_port()
         command = serve_command(self.port, self.workers, self.data_dir, self.redis_url)
         with self.log.open("ab") as out:
             self.process = subprocess.Popen(

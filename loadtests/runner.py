@@ -130,7 +130,7 @@ def run_loadtest(options: LoadtestOptions, echo: Callable[[str], None] = print) 
                 out / "service.log",
                 options.workers,
                 options.redis_url,
-                f"admin:{admin_key},client:{client_key}",
+                {"SDM_API_KEYS": f"admin:{admin_key},client:{client_key}"},
             )
             backend = "embedded Redis" if options.redis_url is None else options.redis_url
             echo(f"starting sdm serve ({options.workers} worker(s), {backend}) ...")

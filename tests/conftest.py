@@ -7,25 +7,23 @@ from collections.abc import Iterator
 
 import pytest
 
-from tests.servers import RedisCluster, RedisServer, Service
+from tests.servers import RedisCluster, RedisServer, Service, running
 
 
 @pytest.fixture(scope="session")
 def redis_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RedisServer]:
     """One separate redis-server for the session; tests use their own policy names."""
     server = RedisServer(tmp_path_factory.mktemp("redis"))
-    server.start()
-    yield server
-    server.stop()
+    with running(server):
+        yield server
 
 
 @pytest.fixture(scope="module")
 def embedded_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
     """The service on its embedded Redis (the default a new user gets)."""
     service = Service(tmp_path_factory.mktemp("embedded"))
-    service.start()
-    yield service
-    service.stop()
+    with running(service):
+        yield service
 
 
 @pytest.fixture(scope="module")
@@ -34,9 +32,8 @@ def external_service(
 ) -> Iterator[Service]:
     """The service on a separate redis-server given by URL."""
     service = Service(tmp_path_factory.mktemp("external"), redis_url=redis_server.url)
-    service.start()
-    yield service
-    service.stop()
+    with running(service):
+        yield service
 
 
 @pytest.fixture(params=["embedded", "external"])
@@ -50,9 +47,8 @@ def service(request: pytest.FixtureRequest) -> Service:
 def redis_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RedisCluster]:
     """One three-primary Redis Cluster for the session; tests use their own policy names."""
     cluster = RedisCluster(tmp_path_factory.mktemp("cluster"))
-    cluster.start()
-    yield cluster
-    cluster.stop()
+    with running(cluster):
+        yield cluster
 
 
 @pytest.fixture(scope="module")
@@ -71,6 +67,5 @@ def cluster_service(
         workers=2,
         env={"SDM_REDIS_CLUSTER": "true", "SDM_REDIS_TIMEOUT_SECONDS": "5"},
     )
-    service.start()
-    yield service
-    service.stop()
+    with running(service):
+        yield service

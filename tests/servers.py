@@ -3,30 +3,24 @@
 from __future__ import annotations
 
 import contextlib
-import os
 import shutil
-import signal
 import subprocess
-import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Protocol
 
 import httpx
 import redis
 
-from loadtests.processes import free_port, serve_command
+from loadtests import processes
+from loadtests.processes import free_port
 
 REPO = Path(__file__).resolve().parent.parent
 
 
-def wait_until(check: object, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with contextlib.suppress(Exception):
-            if check():  # type: ignore[operator]
-                return
-        time.sleep(0.05)
-    raise TimeoutError(f"{what} not ready after {timeout} s")
+def wait_until(check: Callable[[], object], timeout: float, what: str) -> None:
+    """:func:`loadtests.processes.wait_until`, where any error means not yet."""
+    processes.wait_until(check, timeout, what, ignore=(Exception,), every=0.05)
 
 
 class RedisServer:
@@ -79,8 +73,9 @@ class RedisServer:
         return redis.Redis(port=self.port)
 
 
-class Service:
-    """``sdm serve`` in a subprocess: real HTTP through uvicorn, with N workers."""
+class Service(processes.Service):
+    """``sdm serve`` in a subprocess: real HTTP through uvicorn, with N workers, sweeping
+    default rewards and refreshing models faster than the defaults so tests run quickly."""
 
     def __init__(
         self,
@@ -89,61 +84,22 @@ class Service:
         workers: int = 1,
         env: dict[str, str] | None = None,
     ) -> None:
-        self.data_dir, self.redis_url, self.workers = data_dir, redis_url, workers
-        self.env = {
-            **os.environ,
-            "SDM_SWEEP_INTERVAL_SECONDS": "0.1",
-            "SDM_MODEL_REFRESH_SECONDS": "0.05",
-            **(env or {}),
-        }
-        self.env.pop("SDM_REDIS_URL", None)
-        self.port = 0  # chosen at start, so that servers made before it cannot take it
-        self.process: subprocess.Popen[bytes] | None = None
-        self.log = data_dir / "service.log"
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    def start(self) -> None:
-        self.data_dir.mkdir(parents=True, exist_ok=True)
-        self.port = free_port()
-        command = serve_command(self.port, self.workers, self.data_dir, self.redis_url)
-        with self.log.open("ab") as log:
-            self.process = subprocess.Popen(
-                command,
-                cwd=REPO,
-                env=self.env,
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                start_new_session=True,
-            )
-        wait_until(self.ready, 30, f"sdm serve (log: {self.log})")
-
-    def ready(self) -> bool:
-        assert self.process is not None
-        if self.process.poll() is not None:
-            raise RuntimeError(f"sdm serve exited: {self.log.read_text()[-2000:]}")
-        return httpx.get(f"{self.url}/readyz", timeout=1).status_code == 200
-
-    def stop(self) -> None:
-        if self.process is None:
-            return
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(self.process.pid, signal.SIGTERM)
-        try:
-            self.process.wait(20)
-        except subprocess.TimeoutExpired:
-            os.killpg(self.process.pid, signal.SIGKILL)
-            self.process.wait(5)
-        self.process = None
+        fast = {"SDM_SWEEP_INTERVAL_SECONDS": "0.1", "SDM_MODEL_REFRESH_SECONDS": "0.05"}
+        settings = {**fast, **(env or {})}
+        super().__init__(data_dir, data_dir / "service.log", workers, redis_url, settings)
 
     def client(self, **headers: str) -> httpx.Client:
         return httpx.Client(base_url=self.url, timeout=10, headers=headers)
 
 
+class Server(Protocol):
+    def start(self) -> None: ...
+    def stop(self) -> None: ...
+
+
 @contextlib.contextmanager
-def running(server: RedisServer | Service) -> Iterator[None]:
+def running(server: Server) -> Iterator[None]:
+    """``server`` started for the block, and stopped after it (even if starting failed)."""
     try:
         server.start()
         yield

@@ -29,10 +29,10 @@ import numpy as np
 import pytest
 import redis
 
-from app.policy_config import PolicyConfig
 from app.store.redis_store import POLICY_INDEX, PolicyKeys, RedisStore, load_script, unpack
 from loadtests.processes import free_port
 from sdm_core.bandits import LinUCB
+from tests.calls import decide, reward
 from tests.servers import RedisCluster, Service, wait_until
 from tests.test_service_api import assert_problem
 from tests.test_service_concurrency import assert_arms_learned_once, assert_close, wait_for_workers
@@ -57,21 +57,6 @@ def node_of(cluster: RedisCluster, name: str) -> int:
 def create(client: httpx.Client, name: str, body: dict[str, Any]) -> None:
     response = client.post("/v1/policies", json={"name": name, **body})
     assert response.status_code == 201, response.text
-
-
-def decide(client: httpx.Client, name: str, **body: Any) -> dict[str, Any]:
-    response = client.post(f"/v1/policies/{name}/decide", json=body)
-    assert response.status_code == 200, response.text
-    decision: dict[str, Any] = response.json()
-    return decision
-
-
-def reward(client: httpx.Client, name: str, event_id: str, value: float, **step: Any) -> str:
-    response = client.post(
-        f"/v1/policies/{name}/rewards", json={"event_id": event_id, "reward": value, **step}
-    )
-    assert response.status_code == 200, response.text
-    return str(response.json()["status"])
 
 
 def context_of(name: str) -> dict[str, Any]:
@@ -334,7 +319,7 @@ def test_an_unreachable_cluster_is_a_connection_error() -> None:
             with pytest.raises(redis.ConnectionError):
                 await store.ping()
             with pytest.raises(redis.ConnectionError):
-                await store.record_reward(PolicyConfig("landing", "ucb", ("a", "b")), "e1", 1.0)
+                await store.record_reward("landing", "e1", 1.0)
         finally:
             await store.close()
 

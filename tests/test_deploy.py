@@ -34,7 +34,7 @@ from app.settings import Settings
 from loadtests.processes import free_port
 from loadtests.runner import LoadtestError, LoadtestOptions, check_options
 from sdm_core.cli import app as cli
-from tests.servers import REPO, wait_until
+from tests.servers import REPO, running, wait_until
 
 CONTAINER_PORT = 8000
 ADMIN_KEY, CLIENT_KEY = "deploy-admin-key", "deploy-client-key"
@@ -548,9 +548,8 @@ def stop_process_group(process: subprocess.Popen[bytes]) -> None:
 @pytest.fixture(scope="module")
 def compose_redis(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ComposeRedis]:
     server = ComposeRedis(tmp_path_factory.mktemp("compose-redis"))
-    server.start()
-    yield server
-    server.stop()
+    with running(server):
+        yield server
 
 
 @pytest.fixture(scope="module")

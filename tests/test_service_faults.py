@@ -18,6 +18,8 @@ from typing import Any
 import httpx
 
 from loadtests.processes import alive
+from tests import calls
+from tests.calls import reward
 from tests.servers import RedisServer, Service
 
 PROBLEM = "application/problem+json"
@@ -39,20 +41,7 @@ def create_policy(client: httpx.Client, name: str) -> None:
 
 
 def decide(client: httpx.Client, name: str, event_id: str, context: list[float]) -> dict[str, Any]:
-    response = client.post(
-        f"/v1/policies/{name}/decide", json={"context": context, "event_id": event_id}
-    )
-    assert response.status_code == 200, response.text
-    decision: dict[str, Any] = response.json()
-    return decision
-
-
-def reward(client: httpx.Client, name: str, event_id: str, value: float) -> str:
-    response = client.post(
-        f"/v1/policies/{name}/rewards", json={"event_id": event_id, "reward": value}
-    )
-    assert response.status_code == 200, response.text
-    return str(response.json()["status"])
+    return calls.decide(client, name, context=context, event_id=event_id)
 
 
 def learn_something(client: httpx.Client, name: str) -> dict[str, Any]:

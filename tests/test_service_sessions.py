@@ -16,6 +16,8 @@ from typing import Any
 import httpx
 import pytest
 
+from tests import calls
+from tests.calls import reward
 from tests.servers import Service
 from tests.test_service_api import assert_problem
 
@@ -39,21 +41,7 @@ def new_session_policy(client: httpx.Client, **overrides: object) -> str:
 
 
 def decide(client: httpx.Client, name: str, session: str, state: int) -> dict[str, Any]:
-    response = client.post(
-        f"/v1/policies/{name}/decide", json={"session_id": session, "state": state}
-    )
-    assert response.status_code == 200, response.text
-    body: dict[str, Any] = response.json()
-    return body
-
-
-def reward(client: httpx.Client, name: str, event_id: str, value: float, **step: Any) -> str:
-    response = client.post(
-        f"/v1/policies/{name}/rewards", json={"event_id": event_id, "reward": value, **step}
-    )
-    assert response.status_code == 200, response.text
-    status: str = response.json()["status"]
-    return status
+    return calls.decide(client, name, session_id=session, state=state)
 
 
 def test_a_session_steps_learns_and_shows_its_q_values(service: Service) -> None:

@@ -97,7 +97,7 @@ async def check_update_paths(config: PolicyConfig, url: str) -> None:
             continue
         summed = config.reward_aggregation == "sum"
         for part in (reward / 2, reward / 2) if summed else (reward,):  # halves add up exactly
-            status, _ = await store.record_reward(config, f"e{i}", part)
+            status, _ = await store.record_reward(config.name, f"e{i}", part)
             assert status == "accepted"
         if not summed:
             reference.update(x, arm, reward)

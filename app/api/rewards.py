@@ -7,6 +7,7 @@ from fastapi import APIRouter
 from app.api.deps import EngineDep
 from app.api.problems import problems
 from app.auth import ClientKey
+from app.engine import event_not_found
 from app.schemas import PolicyName, RewardRequest, RewardResponse
 
 router = APIRouter(prefix="/v1/policies", tags=["rewards"])
@@ -25,4 +26,6 @@ router = APIRouter(prefix="/v1/policies", tags=["rewards"])
 )
 async def reward(name: PolicyName, body: RewardRequest, engine: EngineDep) -> RewardResponse:
     status = await engine.reward(name, body.event_id, body.reward, body.next_state, body.done)
+    if status == "unknown":
+        raise event_not_found(name, body.event_id)
     return RewardResponse(event_id=body.event_id, status=status)

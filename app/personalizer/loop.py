@@ -37,12 +37,9 @@ from typing import Any
 
 import numpy as np
 from pydantic import TypeAdapter, ValidationError
-from redis.exceptions import ConnectionError as RedisConnectionError
-from redis.exceptions import TimeoutError as RedisTimeoutError
 
-from app import metrics
 from app.engine import CachedPolicy, DecisionEngine, EventDraw
-from app.errors import ProblemError, storage_unavailable
+from app.errors import ProblemError
 from app.personalizer.schemas import (
     PolicyContract,
     RankableAction,
@@ -52,7 +49,7 @@ from app.personalizer.schemas import (
 )
 from app.policy_config import PolicyConfig
 from app.settings import Settings
-from app.store.redis_store import ActivateStatus, PolicyNotFoundError, RewardStatus
+from app.store.redis_store import ActivateStatus, PolicyNotFoundError
 from sdm_core.bandits import LinUCB
 from sdm_core.features import action_contexts
 
@@ -293,48 +290,38 @@ class PersonalizerLoop:
         }
         if slot is not None:
             record.update(slot_id=slot.id, multislot_event_id=multislot_event_id)
-        try:
-            stored = await self.store.record_decision(
-                config, event_id, decision.arm, x[decision.arm], record, deferred=deferred
-            )
-        except (RedisConnectionError, RedisTimeoutError):
-            raise storage_unavailable(event_id) from None
-        if stored is not None and "ranking" not in stored:
+        recorded = await self.engine.record(config, decision.arm, x[decision.arm], record, deferred)
+        if "ranking" not in recorded:  # the stored decision of a v1 decide
             raise invalid(
                 "InvalidRankRequest",
                 f"eventId {event_id!r} was decided by POST /v1/policies/{config.name}/decide, "
                 "not ranked; use another eventId",
                 "eventId",
             )
-        if stored is not None:
-            return stored
-        metrics.DECISIONS.labels(policy=config.name, arm=str(decision.arm)).inc()
-        return record
+        return recorded
 
     # -- rewards and activation -------------------------------------------------------------
 
-    async def reward(self, event_id: str, value: float) -> RewardStatus | str:
+    async def reward(self, event_id: str, value: float) -> str:
         """Join ``value`` to its event: accepted, duplicate, late, inactive (deferred and not
         activated: ignored) or unknown. Personalizer answers every well-formed reward alike,
         so the route does too, telling the outcome in a header."""
-        config = (await self.policy()).config
-        status, arm = await self.store.record_reward(config, event_id, value)
-        arm_name = "" if arm is None else str(arm)
-        metrics.REWARDS.labels(policy=config.name, arm=arm_name, status=status).inc()
-        return status
+        await self.policy()  # a reward may be the first call of a fresh service
+        return await self.engine.reward(self.name, event_id, value)
 
     async def reward_slots(self, event_id: str, rewards: Sequence[tuple[str, float]]) -> list[str]:
         return [await self.reward(slot_event(event_id, slot), value) for slot, value in rewards]
 
     async def activate(self, event_id: str) -> ActivateStatus:
-        return await self.store.activate((await self.policy()).config, event_id)
+        await self.policy()  # an activation may be the first call of a fresh service
+        return await self.store.activate(self.name, event_id)
 
     async def activate_slots(self, event_id: str) -> list[ActivateStatus]:
-        config = (await self.policy()).config
-        slots = await self.store.remembered_slots(config, event_id)
+        await self.policy()
+        slots = await self.store.remembered_slots(self.name, event_id)
         if slots is None:
             return ["unknown"]
-        return [await self.store.activate(config, slot_event(event_id, slot)) for slot in slots]
+        return [await self.store.activate(self.name, slot_event(event_id, s)) for s in slots]
 
 
 def contexts(

@@ -384,7 +384,7 @@ class RedisStore:
         return None
 
     async def record_reward(
-        self, config: PolicyConfig, event_id: str, reward: float
+        self, name: str, event_id: str, reward: float
     ) -> tuple[RewardStatus | Literal["unknown"], int | None]:
         """Join ``reward`` to its event; learn it if it is the first within the reward wait
         (or, if the event was decided with reward aggregation ``sum``, add it to the rewards
@@ -392,7 +392,6 @@ class RedisStore:
 
         Returns the outcome and, unless the event is unknown, the index of its arm.
         """
-        name = config.name
         keys = PolicyKeys(name)
         result = await self._reward(
             keys=[keys.model, keys.event(event_id), keys.pending, keys.log, keys.counters],
@@ -405,9 +404,9 @@ class RedisStore:
             return "unknown", None
         return status, int(result[2])
 
-    async def activate(self, config: PolicyConfig, event_id: str) -> ActivateStatus:
+    async def activate(self, name: str, event_id: str) -> ActivateStatus:
         """Await the reward of a decision made with deferred activation (see activate.lua)."""
-        keys = PolicyKeys(config.name)
+        keys = PolicyKeys(name)
         status = text(
             await self._activate(
                 keys=[keys.model, keys.event(event_id), keys.pending, keys.counters],
@@ -415,7 +414,7 @@ class RedisStore:
             )
         )
         if status == "missing":
-            raise PolicyNotFoundError(config.name)
+            raise PolicyNotFoundError(name)
         return status  # type: ignore[return-value]
 
     async def remember_slots(
@@ -427,8 +426,8 @@ class RedisStore:
         key = f"{PolicyKeys(config.name).prefix}:slots:{event_id}"
         await self.client.set(key, json.dumps(slot_ids), px=ttl_ms, nx=True)
 
-    async def remembered_slots(self, config: PolicyConfig, event_id: str) -> list[str] | None:
-        slots = await self.client.get(f"{PolicyKeys(config.name).prefix}:slots:{event_id}")
+    async def remembered_slots(self, name: str, event_id: str) -> list[str] | None:
+        slots = await self.client.get(f"{PolicyKeys(name).prefix}:slots:{event_id}")
         return None if slots is None else list(json.loads(slots))
 
     async def record_step(
