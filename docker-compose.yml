@@ -44,6 +44,7 @@ services:
       SDM_MAX_ARMS:
       SDM_MAX_CONTEXT_DIM:
       SDM_MAX_STATES:
+      SDM_KEEP_ALIVE_SECONDS:  # 75 s: above nginx's upstream keepalive_timeout (60 s)
       SDM_EVALUATE_MAX_EVENTS:
       SDM_EVALUATE_MIN_EVENTS:
       SDM_EVALUATE_TIMEOUT_SECONDS:

@@ -66,6 +66,7 @@ def serve(
             port=port,
             workers=workers,
             access_log=access_log,
+            timeout_keep_alive=settings.keep_alive_seconds,
             log_level="info",
         )
     finally:

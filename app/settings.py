@@ -46,6 +46,13 @@ class Settings(BaseSettings):
     event_log_max_entries: int = Field(
         1_000_000, gt=0, description="Cap of each policy's event log (Redis stream MAXLEN ~)."
     )
+    keep_alive_seconds: int = Field(
+        75,
+        ge=1,
+        description="How long an idle client connection stays open. Longer than the idle "
+        "time of common client pools and load balancers (60 s), so that they close first: a "
+        "request sent as the server closes its connection gets no answer.",
+    )
     max_body_bytes: int = Field(1_048_576, gt=0, description="Largest request body accepted.")
     max_arms: int = Field(1000, gt=0, description="Most arms a policy may have.")
     max_context_dim: int = Field(4096, gt=0, description="Largest context dimension.")

@@ -15,7 +15,9 @@ session) run in their own greenlets, so a slow reward never holds up the next vi
 
 A 503 (Redis slower than the service's timeout) or a request left without an answer is sent
 again with the same body, up to 4 attempts, as the API allows: the same event id never decides
-or learns twice. Every answer is tallied (:mod:`loadtests.tally`) along with the oracle's view
+or learns twice. An attempt without an answer (the connection closed or reset before any byte
+came back, or nothing within ``network_timeout``) is its own category, ``no answer: ...``, not
+an HTTP error. Every answer is tallied (:mod:`loadtests.tally`) along with the oracle's view
 of each decision, and at the end of the run (``events.test_stop``, after the visitors still in
 flight have finished) each process writes its tallies to ``SDM_LOADTEST_TALLY``.
 """
@@ -38,7 +40,7 @@ from locust.env import Environment
 from locust.runners import MasterRunner, WorkerRunner
 
 from loadtests.scenario import BANDITS, ENV_SEED, N_PAGES, PAGES, SESSIONS, TALLY_ENV, RunConfig
-from loadtests.tally import PolicyTally, tally_path_for, write_tallies
+from loadtests.tally import NO_ANSWER, PolicyTally, tally_path_for, write_tallies
 from sdm_core import dp
 from sdm_core.envs import ContextualVisitors, LandingPageMDP
 from sdm_core.envs.landing_mdp import ACTION_NAMES, HORIZON
@@ -103,13 +105,16 @@ class ServiceUser(FastHttpUser):
         after the ``Retry-After`` wait (capped): by the API's contract a request with the same
         event id is safe to repeat. Every failed attempt is a Locust failure, named by route and
         policy."""
+        tally = TALLIES[key]
         for attempt in range(1, ATTEMPTS + 1):
             status, data, retry_after = self.post_once(key, route, body)
+            tally.no_answer += status == 0
             if status not in RETRIED:
                 return status, data, attempt - 1
             if attempt == ATTEMPTS:
+                tally.unanswered += status == 0
                 return status, data, attempt
-            TALLIES[key].retries += 1
+            tally.retries += 1
             gevent.sleep(min(retry_after or 0.2 * attempt, MAX_BACKOFF))
         raise AssertionError("unreachable")
 
@@ -121,6 +126,9 @@ class ServiceUser(FastHttpUser):
             path, json=body, headers=self.headers, name=f"{route} {key}", catch_response=True
         ) as response:
             status = int(response.status_code or 0)
+            if status == 0:
+                response.failure(f"{NO_ANSWER}: {getattr(response, 'error', None)!r}")
+                return 0, {}, None
             if status != 200:
                 response.failure(f"HTTP {status}: {(response.text or '')[:200]}")
                 retry_after = (response.headers or {}).get("Retry-After")

@@ -32,7 +32,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from loadtests.scenario import ENV_SEED, N_PAGES, SESSIONS
-from loadtests.tally import ClientView, PolicyTally
+from loadtests.tally import NO_ANSWER, ClientView, PolicyTally
 from sdm_core import dp
 from sdm_core.envs import ContextualVisitors, LandingPageMDP, all_visitors
 from sdm_core.simulation.episodes import reference_values
@@ -130,14 +130,30 @@ def read_history(path: Path) -> dict[str, History]:
 
 
 def read_failures(path: Path) -> list[dict[str, Any]]:
-    """``_failures.csv``: each distinct failure, its request name and occurrences."""
+    """``_failures.csv``: each distinct failure, its request name and occurrences, and its kind:
+    ``no answer`` (no HTTP answer at all) or ``error`` (an HTTP error status)."""
     if not path.exists():
         return []
     with path.open(newline="") as file:
         return [
-            {"name": row["Name"], "error": row["Error"], "occurrences": int(row["Occurrences"])}
+            {
+                "name": row["Name"],
+                "error": row["Error"],
+                "occurrences": int(row["Occurrences"]),
+                "kind": NO_ANSWER if NO_ANSWER in row["Error"] else "error",
+            }
             for row in csv.DictReader(file)
         ]
+
+
+def no_answers_by_route(failures: list[dict[str, Any]]) -> dict[str, int]:
+    """Attempts without an answer per request name, with the total under ``Aggregated``."""
+    counts: dict[str, int] = {"Aggregated": 0}
+    for failure in failures:
+        if failure["kind"] == NO_ANSWER:
+            counts[failure["name"]] = counts.get(failure["name"], 0) + failure["occurrences"]
+            counts["Aggregated"] += failure["occurrences"]
+    return counts
 
 
 # -- the oracle's figures ---------------------------------------------------------------------
@@ -438,18 +454,33 @@ def build_report(
         problems.append(f"{clients.killed} visitors were still in flight when Locust gave up")
     if not clients.policies:
         problems.append("no tallies were written by the Locust users")
-    failed = [check for check in checks if not check.ok]
     tallies = clients.policies.values()
+    unanswered = sum(tally.unanswered for tally in tallies)
+    if unanswered:
+        problems.append(f"{unanswered} requests got no answer on any attempt")
+    failed = [check for check in checks if not check.ok]
     retried = sum(tally.retries for tally in tallies)
     lost = sum(t.decide_errors + t.answers["error"] + t.answers["not_found"] for t in tallies)
+    failures = read_failures(out / "locust_failures.csv")
+    no_answer = no_answers_by_route(failures)
+
+    def figures(route: RouteStats) -> dict[str, Any]:
+        unanswered_attempts = no_answer.get(route.name, 0)
+        return asdict(route) | {
+            "error_rate": route.error_rate,
+            "no_answer": unanswered_attempts,
+            "errors": route.failures - unanswered_attempts,
+        }
+
     return {
         "run": run,
         "passed": not failed and not problems,
         "problems": problems,
-        "routes": [asdict(route) | {"error_rate": route.error_rate} for route in routes],
-        "total": None if total is None else asdict(total) | {"error_rate": total.error_rate},
-        "failures": read_failures(out / "locust_failures.csv"),
+        "routes": [figures(route) for route in routes],
+        "total": None if total is None else figures(total),
+        "failures": failures,
         "retried": retried,
+        "no_answer": sum(tally.no_answer for tally in tallies),
         "failed_for_good": lost,
         "cpu": cpu,
         "learning": learning,
@@ -489,14 +520,14 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         "## Throughput and latency",
         "",
-        "| route | requests | failures | req/s | p50 ms | p95 ms | p99 ms | max ms |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| route | requests | no answer | errors | req/s | p50 ms | p95 ms | p99 ms | max ms |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     rows = list(report["routes"]) + ([report["total"]] if report["total"] else [])
     for route in rows:
         name = "**total**" if route["name"] == "Aggregated" else route["name"]
         lines.append(
-            f"| {name} | {route['requests']} | {route['failures']} | "
+            f"| {name} | {route['requests']} | {route['no_answer']} | {route['errors']} | "
             f"{route['requests_per_second']:.1f} | {_ms(route['p50_ms'])} | "
             f"{_ms(route['p95_ms'])} | {_ms(route['p99_ms'])} | {_ms(route['max_ms'])} |"
         )
@@ -504,11 +535,20 @@ def markdown(report: dict[str, Any]) -> str:
     if total:
         lines += [
             "",
-            f"Error rate: {100 * total['error_rate']:.3f}% ({total['failures']} of "
-            f"{total['requests']} requests). {report['retried']} failed attempts (503 or no "
-            "answer) were sent again with the same event id, which the API makes safe; "
+            f"Errors: {total['errors']} of {total['requests']} attempts were answered with an "
+            f"HTTP error; {total['no_answer']} got no answer at all (the connection closed or "
+            "reset before any byte came back, or nothing within the client's timeout). "
+            f"{report['retried']} failed attempts (503 or no answer) were sent again with the "
+            "same event id, which the API makes safe; "
             f"{report['failed_for_good']} requests failed for good. Locust rounds percentiles "
             "to 2 significant digits.",
+            "",
+            "Allowed without failing the run: attempts without an answer that a retry answered. "
+            "Any HTTP client can send a request on a kept-alive connection just as the server "
+            "closes it for idleness (RFC 9112 §9.6), and the event id makes the retry safe. A "
+            "request that no attempt got an answer for fails the run. `sdm serve` keeps idle "
+            "connections for `SDM_KEEP_ALIVE_SECONDS` (75 s), longer than these users leave "
+            "them idle, so against it none is expected.",
         ]
     for failure in report["failures"][:10]:
         lines.append(f"- {failure['occurrences']} x {failure['name']}: {failure['error']}")

@@ -27,6 +27,9 @@ ANSWERS = ("accepted", "duplicate", "late", "not_found", "error")
 #: The time series kept per decision (bandits) and per session (qlearning).
 BANDIT_SERIES = ("t", "chosen", "best", "uniform", "expected", "reward")
 SESSION_SERIES = ("t", "return", "steps", "regret", "done", "sample")
+#: The failure name of an attempt that got no HTTP answer at all: the connection closed or
+#: reset before any byte came back, or nothing came within the client's timeout.
+NO_ANSWER = "no answer"
 #: How sessions end as the clients saw them (``open``: stopped after a failed request).
 SESSION_OUTCOMES = ("started", "done", "abandoned", "late", "open")
 
@@ -55,6 +58,10 @@ class PolicyTally:
     never: int = 0
     #: Requests that got a 503 or no answer and were sent again (same event id).
     retries: int = 0
+    #: Attempts that got no HTTP answer at all (see :data:`NO_ANSWER`), and requests that got
+    #: none on any attempt.
+    no_answer: int = 0
+    unanswered: int = 0
     #: Attempts of rewards that failed without an answer (each may have been applied), and the
     #: most they can change the reward sum; the same for the second rewards.
     unsettled: int = 0
@@ -110,6 +117,8 @@ class PolicyTally:
         self.never += other.never
         self.bad_repeats += other.bad_repeats
         self.retries += other.retries
+        self.no_answer += other.no_answer
+        self.unanswered += other.unanswered
         self.unsettled += other.unsettled
         self.unsettled_repeats += other.unsettled_repeats
         self.unsettled_reward += other.unsettled_reward

@@ -53,8 +53,8 @@ def write_locust_csvs(out: Path) -> None:
     (out / "locust_stats.csv").write_text(
         STATS_HEADER
         + "\nPOST,decide linucb,100,1,4,5.5,1.0,40.0,200,10.0,0.1,4,5,6,7,9,12,20,30,40,40,40"
-        + "\nPOST,rewards linucb,90,0,3,4.0,1.0,30.0,50,9.0,0.0,3,4,5,5,8,10,15,25,30,30,30"
-        + "\n,Aggregated,190,1,3,4.8,1.0,40.0,130,19.0,0.1,3,4,5,6,8,11,18,28,40,40,40\n"
+        + "\nPOST,rewards linucb,90,2,3,4.0,1.0,30.0,50,9.0,0.0,3,4,5,5,8,10,15,25,30,30,30"
+        + "\n,Aggregated,190,3,3,4.8,1.0,40.0,130,19.0,0.1,3,4,5,6,8,11,18,28,40,40,40\n"
     )
     rows = [
         "1000,0,,Aggregated,0.0,0.0,N/A,N/A,N/A,N/A,N/A,N/A,N/A,N/A,N/A,N/A,N/A,0,0,0,0,0,0,0",
@@ -65,6 +65,8 @@ def write_locust_csvs(out: Path) -> None:
     (out / "locust_stats_history.csv").write_text(HISTORY_HEADER + "\n" + "\n".join(rows) + "\n")
     (out / "locust_failures.csv").write_text(
         'Method,Name,Error,Occurrences\nPOST,decide linucb,"HTTP 503: busy",1\n'
+        'POST,rewards linucb,"CatchResponseError(""no answer: HTTPConnectionClosed('
+        '\'connection closed.\')"")",2\n'
     )
 
 
@@ -172,7 +174,7 @@ def test_read_stats_and_history(tmp_path: Path) -> None:
         12.0,
         30.0,
     )
-    assert total is not None and total.requests == 190 and total.error_rate == 1 / 190
+    assert total is not None and total.requests == 190 and total.error_rate == 3 / 190
     history = read_history(tmp_path / "locust_stats_history.csv")
     assert history["decide linucb"].p95_ms == [12.0, 14.0]
     assert history["Aggregated"].p50_ms == [None, 3.0]  # N/A before the first request
@@ -215,11 +217,20 @@ def test_the_report_of_a_synthetic_run_has_its_tables_and_plots(tmp_path: Path) 
         if path.suffix == ".png":
             assert path.read_bytes()[:8] == PNG_SIGNATURE
     text = (tmp_path / "report.md").read_text()
-    assert "# sdm load test: PASS" in text and "| decide linucb | 100 | 1 |" in text
+    # Attempts without an answer are their own column, apart from the HTTP errors.
+    assert "# sdm load test: PASS" in text and "| decide linucb | 100 | 0 | 1 |" in text
+    assert "| rewards linucb | 90 | 2 | 0 |" in text and "| **total** | 190 | 2 | 1 |" in text
+    assert (report["total"]["no_answer"], report["total"]["errors"]) == (2, 1)
     assert "HTTP 503: busy" in text and "2 arms equal" in text
     assert json.loads((tmp_path / "report.json").read_text())["learning"]["linucb"][
         "cumulative_regret"
     ] == pytest.approx(4 * 0.3)
+
+    tally.unanswered = 1  # a request that none of its attempts got an answer for
+    report = build_report(run, tmp_path, clients, {"linucb": stats}, cpu, [], {})
+    assert not report["passed"]
+    assert report["problems"] == ["1 requests got no answer on any attempt"]
+    tally.unanswered = 0
 
     stats["rewards"]["duplicate"] = 2
     report = build_report(run, tmp_path, clients, {"linucb": stats}, cpu, [], {})
@@ -264,6 +275,9 @@ def assert_sound_report(out: Path, report: dict[str, Any]) -> None:
     # Every route measured. Errors: none, or a few 503s (Redis slower than the service's
     # timeout on a busy machine) that the users retried with success, as the API allows.
     assert report["failed_for_good"] == 0
+    # No request left without any HTTP answer: the service's keep-alive outlasts the users'
+    # idle connections, and no worker stalls near the users' 10 s timeout.
+    assert report["no_answer"] == 0, report["failures"]
     assert report["total"]["error_rate"] <= 0.005, report["failures"]
     assert report["retried"] == report["total"]["failures"]
     assert all("HTTP 503" in failure["error"] for failure in report["failures"])
