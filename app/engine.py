@@ -62,14 +62,43 @@ class DecisionEngine:
         self.store = store
         self.settings = settings
         self.cache: dict[str, CachedPolicy] = {}
+        self.refreshing: dict[str, asyncio.Future[CachedPolicy]] = {}
 
     async def cached_policy(self, name: str) -> CachedPolicy:
-        """The policy ``name`` as this process decides with it, refreshed when it is stale."""
-        now = time.monotonic()
+        """The policy ``name`` as this process decides with it, refreshed when it is stale.
+
+        One refresh per policy at a time: the requests that find the cache stale while a
+        refresh is on its way await that one. (Each reading the model itself made every request
+        in flight re-read it after each reward: under load most of the API's CPU went there.)
+        """
         cached = self.cache.get(name)
+        if cached is not None and (
+            time.monotonic() - cached.checked_at < self.settings.model_refresh_seconds
+        ):
+            return cached
+        refresh = self.refreshing.get(name)
+        if refresh is None:
+            refresh = asyncio.ensure_future(self.read_policy(name, cached))
+            self.refreshing[name] = refresh
+            refresh.add_done_callback(lambda done: self.refreshed(name, done))
+        # Shielded: a request that goes away does not cancel the refresh the others await.
+        return await asyncio.shield(refresh)
+
+    def refreshed(self, name: str, done: asyncio.Future[CachedPolicy]) -> None:
+        """Cache what a refresh read, unless the policy was forgotten meanwhile."""
+        if self.refreshing.get(name) is not done:
+            return
+        del self.refreshing[name]
+        error = None if done.cancelled() else done.exception()
+        if isinstance(error, PolicyNotFoundError):
+            self.cache.pop(name, None)
+        elif not done.cancelled() and error is None:
+            self.cache[name] = done.result()
+
+    async def read_policy(self, name: str, cached: CachedPolicy | None) -> CachedPolicy:
+        """``cached`` if Redis still has its model version, else the policy read again."""
+        now = time.monotonic()
         if cached is not None:
-            if now - cached.checked_at < self.settings.model_refresh_seconds:
-                return cached
             current = await self.store.model_version(name)
             if current == (cached.version, cached.epoch, cached.revision):
                 cached.checked_at = now
@@ -79,15 +108,14 @@ class DecisionEngine:
         config = cached.config if cached is not None else await self.store.get_config(name)
         model = None if config is None else await self.store.load_model(config)
         if config is None or model is None:
-            self.cache.pop(name, None)
             raise PolicyNotFoundError(name)
         policy = config.policy_from_arrays(model.arrays)
-        fresh = CachedPolicy(config, policy, model.version, model.epoch, model.revision, now)
-        self.cache[name] = fresh
-        return fresh
+        return CachedPolicy(config, policy, model.version, model.epoch, model.revision, now)
 
     def forget(self, name: str) -> None:
+        """Drop the cached policy (and a refresh on its way): the next request reads it."""
         self.cache.pop(name, None)
+        self.refreshing.pop(name, None)
 
     async def decide(self, name: str, request: DecideRequest) -> DecideResponse:
         cached = await self.cached_policy(name)
