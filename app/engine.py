@@ -30,7 +30,8 @@ from app.policy_config import PolicyConfig
 from app.schemas import DecideRequest, DecideResponse
 from app.settings import Settings
 from app.store.redis_store import PolicyNotFoundError, RedisStore, RewardStatus
-from sdm_core.bandits import BanditPolicy, Decision, ThompsonSampling
+from sdm_core.bandits import ThompsonSampling
+from sdm_core.learner import Decision, DiscretePolicy
 
 log = logging.getLogger("sdm.engine")
 
@@ -50,7 +51,7 @@ class EventDraw:
 @dataclass
 class CachedPolicy:
     config: PolicyConfig
-    policy: BanditPolicy
+    policy: DiscretePolicy
     version: int
     epoch: str
     revision: int

@@ -15,7 +15,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from sdm_core.bandits import BanditPolicy
+from sdm_core.learner import DiscretePolicy
 from sdm_core.policies import make_policy
 
 #: How a reward changes the learned state: counts and sums only, LinUCB's A_k and b_k too, or a
@@ -58,7 +58,7 @@ class PolicyConfig:
     def n_arms(self) -> int:
         return len(self.arms)
 
-    def new_policy(self) -> BanditPolicy:
+    def new_policy(self) -> DiscretePolicy:
         """A fresh ``sdm_core`` policy; raises ``ValueError`` for bad hyperparameters."""
         extra: dict[str, Any] = {}
         if self.algorithm == "linucb":
@@ -77,7 +77,7 @@ class PolicyConfig:
             **self.params,
         )
 
-    def policy_from_arrays(self, arrays: dict[str, np.ndarray]) -> BanditPolicy:
+    def policy_from_arrays(self, arrays: dict[str, np.ndarray]) -> DiscretePolicy:
         """The ``sdm_core`` policy whose learned state is ``arrays`` (see :func:`state_arrays`)."""
         policy = self.new_policy()
         if self.kind == "linucb":
@@ -98,7 +98,7 @@ class PolicyConfig:
         return cls(**data)
 
 
-def state_arrays(policy: BanditPolicy) -> dict[str, np.ndarray]:
+def state_arrays(policy: DiscretePolicy) -> dict[str, np.ndarray]:
     """The learned state of ``policy`` under the names the store uses (n, s, A, b, Q, visits)."""
     state = policy.to_dict()["state"]
     arrays = {key: np.asarray(value, dtype=np.float64) for key, value in state.items()}

@@ -16,21 +16,21 @@ from typing import Any
 
 from sdm_core.bandits import (
     UCB,
-    BanditPolicy,
     EpsilonGreedy,
     ExploreThenCommit,
     LinUCB,
     ThompsonSampling,
 )
+from sdm_core.learner import DiscretePolicy
 from sdm_core.tabular import QLearning
 
-ALGORITHMS: dict[str, type[BanditPolicy]] = {
+ALGORITHMS: dict[str, type[DiscretePolicy]] = {
     cls.algorithm: cls
     for cls in (ExploreThenCommit, UCB, LinUCB, EpsilonGreedy, ThompsonSampling, QLearning)
 }
 
 
-def make_policy(algorithm: str, **params: Any) -> BanditPolicy:
+def make_policy(algorithm: str, **params: Any) -> DiscretePolicy:
     """A new policy of ``algorithm`` (one of :data:`ALGORITHMS`) with hyperparameters ``params``."""
     try:
         cls = ALGORITHMS[algorithm]
@@ -44,8 +44,8 @@ def make_policy(algorithm: str, **params: Any) -> BanditPolicy:
         raise ValueError(f"bad parameters for {algorithm}: {error}") from None
 
 
-def policy_from_dict(data: dict[str, Any]) -> BanditPolicy:
-    """Rebuild a policy from :meth:`BanditPolicy.to_dict` output."""
+def policy_from_dict(data: dict[str, Any]) -> DiscretePolicy:
+    """Rebuild a policy from :meth:`DiscretePolicy.to_dict` output."""
     policy = make_policy(data["algorithm"], **data["params"])
     policy.load_state(data["state"])
     return policy

@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from sdm_core.bandits import BanditPolicy
+from sdm_core.learner import DiscretePolicy
 from sdm_core.policies import make_policy
 
 K, D, S = 4, 3, 5  # arms, context features, states
@@ -14,7 +14,7 @@ K, D, S = 4, 3, 5  # arms, context features, states
 
 @dataclass(frozen=True)
 class Case:
-    make: Callable[[float], BanditPolicy]  # the policy, given its exploration
+    make: Callable[[float], DiscretePolicy]  # the policy, given its exploration
     context_shape: tuple[int, ...] | None
     n_states: int | None = None  # the context is a state id (tabular Q-learning)
 

@@ -10,8 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from sdm_core.bandits import BanditPolicy
-from sdm_core.bandits.base import BoolArray, FloatArray
+from sdm_core.learner import BoolArray, DiscretePolicy, FloatArray, Transition
 from sdm_core.policies import ALGORITHMS, make_policy
 from sdm_core.tabular import QLearning
 from tests.policy_cases import CASES, Case, D, K, S
@@ -38,7 +37,7 @@ def random_masks(n: int, rng: np.random.Generator) -> BoolArray:
     return masks
 
 
-def trained(case: Case, exploration: float, rounds: int, seed: int) -> BanditPolicy:
+def trained(case: Case, exploration: float, rounds: int, seed: int) -> DiscretePolicy:
     """The policy after ``rounds`` random decisions with Bernoulli rewards."""
     policy = case.make(exploration)
     rng = np.random.default_rng(seed)
@@ -50,11 +49,11 @@ def trained(case: Case, exploration: float, rounds: int, seed: int) -> BanditPol
         if isinstance(policy, QLearning):
             policy.update(x, arm, reward, next_state=int(rng.integers(S)))
         else:
-            policy.update(x, arm, reward)
+            policy.learn(Transition(x, arm, reward))
     return policy
 
 
-def per_event(policy: BanditPolicy, x: np.ndarray | None, masks: BoolArray) -> FloatArray:
+def per_event(policy: DiscretePolicy, x: np.ndarray | None, masks: BoolArray) -> FloatArray:
     rows = [policy.probabilities(None if x is None else x[i], m) for i, m in enumerate(masks)]
     return np.stack(rows)
 
@@ -95,7 +94,7 @@ def test_ties_are_split_evenly_as_one_event_at_a_time() -> None:
 
 
 @dataclass(kw_only=True)
-class FirstCoordinate(BanditPolicy):
+class FirstCoordinate(DiscretePolicy):
     """A test policy with a context and no vectorized override: greedy on ``x[k]``."""
 
     algorithm = "first-coordinate"

@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sdm_core.bandits import BanditPolicy
 from sdm_core.envs import all_visitors, make_env
+from sdm_core.learner import DiscretePolicy, Transition
 from sdm_core.ope.estimate import Estimate
 from sdm_core.ope.estimators import BANDIT_ESTIMATORS, estimate_bandit
 from sdm_core.ope.logs import FloatArray, IntArray, LoggedEvents
@@ -236,7 +236,7 @@ def test_a_policy_learning_as_it_reads_the_log_is_a_valid_target() -> None:
         assert chunk.contexts is not None
         pi = policy.batch_probabilities(chunk.contexts, chunk.eligible)
         for x, arm, reward in zip(chunk.contexts, chunk.arms, chunk.rewards, strict=True):
-            policy.update(x, int(arm), float(reward))
+            policy.learn(Transition(x, int(arm), float(reward)))
         return pi
 
     result = estimate_bandit(chunked(log, 50), learning, bootstrap=0)
@@ -435,7 +435,9 @@ LOGGERS = ("uniform", "epsilon-greedy")
 
 
 @cache
-def linucb(exploration: float, events: int, seed: int, alpha: float | None = None) -> BanditPolicy:
+def linucb(
+    exploration: float, events: int, seed: int, alpha: float | None = None
+) -> DiscretePolicy:
     """LinUCB trained on its own ``events`` (uniformly chosen pages), separate from any log."""
     policy = make_policy(
         "linucb", n_arms=K, context_dim=VISITORS.shape[1], exploration=exploration, alpha=alpha
@@ -443,11 +445,11 @@ def linucb(exploration: float, events: int, seed: int, alpha: float | None = Non
     rng = np.random.default_rng(seed)
     for i in rng.choice(len(VISITORS), size=events, p=VISITOR_WEIGHTS):
         arm = int(rng.integers(K))
-        policy.update(VISITORS[i], arm, ENV.sample_reward(VISITORS[i], arm, rng))
+        policy.learn(Transition(VISITORS[i], arm, ENV.sample_reward(VISITORS[i], arm, rng)))
     return policy
 
 
-def everyone(policy: BanditPolicy) -> FloatArray:
+def everyone(policy: DiscretePolicy) -> FloatArray:
     """The policy's probabilities for every distinct visitor."""
     return policy.batch_probabilities(VISITORS, np.ones((len(VISITORS), K), dtype=bool))
 

@@ -23,9 +23,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sdm_core.bandits import BanditPolicy
-from sdm_core.bandits.base import BoolArray, FloatArray, sample_index
 from sdm_core.envs import BanditEnv, all_visitors, make_env
+from sdm_core.learner import BoolArray, DiscretePolicy, FloatArray, Transition, sample_index
 from sdm_core.ope.logs import DONE, LoggedEvents
 from sdm_core.ope.replay import ReplayResult, replay
 from sdm_core.ope.targets import (
@@ -105,12 +104,12 @@ def source_of(chunks: list[LoggedEvents]) -> Callable[[], Iterator[LoggedEvents]
     return lambda: iter(chunks)
 
 
-def train_online(policy: BanditPolicy, env: BanditEnv, rounds: int, seed: int) -> BanditPolicy:
+def train_online(policy: DiscretePolicy, env: BanditEnv, rounds: int, seed: int) -> DiscretePolicy:
     rng = np.random.default_rng(seed)
     for _ in range(rounds):
         x = env.sample_context(rng)
         arm = policy.select(x, rng).arm
-        policy.update(x, arm, env.sample_reward(x, arm, rng))
+        policy.learn(Transition(x, arm, env.sample_reward(x, arm, rng)))
     return policy
 
 
@@ -144,7 +143,7 @@ def policy_evaluator(chunks: list[LoggedEvents], candidate: Candidate, seed: int
                 continue
             outcome.append(float(chunk.rewards[i]))
             if candidate.learning:
-                policy.update(x, arm, float(chunk.rewards[i]))
+                policy.learn(Transition(x, arm, float(chunk.rewards[i])))
     return outcome
 
 
@@ -306,7 +305,7 @@ def test_progressive_target_learns_block_by_block_across_chunks() -> None:
     for start, stop in zip(starts, stops, strict=True):
         reference = make_policy("linucb", n_arms=K, context_dim=13, alpha=0.5, exploration=0.1)
         for i in range(start):
-            reference.update(X[i], int(arms[i]), float(rewards[i]))
+            reference.learn(Transition(X[i], int(arms[i]), float(rewards[i])))
         expected = reference.batch_probabilities(X[start:stop], eligible[start:stop])
         np.testing.assert_allclose(rows[start:stop], expected, rtol=0, atol=1e-12)
     untrained = policy.batch_probabilities(X, eligible)
@@ -399,12 +398,12 @@ def test_a_spec_is_a_learning_candidate() -> None:
     assert q.policy.to_dict()["params"]["n_states"] == 4
 
 
-def trained_linucb() -> BanditPolicy:
+def trained_linucb() -> DiscretePolicy:
     rng = np.random.default_rng(0)
     policy = make_policy("linucb", n_arms=3, context_dim=2, alpha=0.4, exploration=0.1)
     for _ in range(50):
         x = rng.normal(size=2)
-        policy.update(x, int(rng.integers(3)), float(rng.random()))
+        policy.learn(Transition(x, int(rng.integers(3)), float(rng.random())))
     return policy
 
 
@@ -433,7 +432,7 @@ def test_a_policy_with_state_is_a_fixed_candidate_in_every_form(tmp_path: Path) 
     assert candidate.learning and candidate.label == "x"
     assert candidate.policy.exploration == 0.1
     fresh = candidate.fresh_policy()
-    fresh.update([1.0, 0.0], 0, 1.0)
+    fresh.learn(Transition([1.0, 0.0], 0, 1.0))
     assert candidate.policy.to_dict() != fresh.to_dict()  # each use has its own copy
 
 
@@ -515,7 +514,7 @@ class Visitors:
         assert mu.max() <= 1.0  # profits of 1: a reward is Bernoulli(mu), as sample_reward draws
         return cls(env, X, weights, mu)
 
-    def value(self, policy: BanditPolicy) -> float:
+    def value(self, policy: DiscretePolicy) -> float:
         """The policy's true online value ``E_x sum_a pi(a | x) mu(x, a)``."""
         pi = policy.batch_probabilities(self.X, np.ones(self.mu.shape, dtype=bool))
         return float(self.weights @ (pi * self.mu).sum(axis=1))
@@ -584,7 +583,7 @@ def online_mean_rewards(spec: str, visitors: Visitors, horizon: int, seed: int) 
         x = visitors.env.sample_context(rng)
         arm = policy.select(x, rng).arm
         rewards[t] = visitors.env.sample_reward(x, arm, rng)
-        policy.update(x, arm, rewards[t])
+        policy.learn(Transition(x, arm, rewards[t]))
     means: FloatArray = np.cumsum(rewards) / np.arange(1, horizon + 1)
     return means
 

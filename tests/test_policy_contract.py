@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from sdm_core.bandits import BanditPolicy
+from sdm_core.learner import DiscretePolicy, Transition
 from sdm_core.policies import make_policy, policy_from_dict
 from tests.policy_cases import CASES, Case, D, K
 
@@ -36,7 +36,7 @@ def sample_context(case: Case, rng: np.random.Generator) -> np.ndarray | int | N
 
 
 def play(
-    policy: BanditPolicy, case: Case, rounds: int, seed: int, eligible: np.ndarray | None = None
+    policy: DiscretePolicy, case: Case, rounds: int, seed: int, eligible: np.ndarray | None = None
 ) -> list[tuple[int, float]]:
     """Run ``rounds`` decisions with Bernoulli rewards; return (arm, propensity) per round."""
     rng = np.random.default_rng(seed)
@@ -45,7 +45,7 @@ def play(
         context = sample_context(case, rng)
         decision = policy.select(context, rng, eligible)
         reward = float(rng.random() < ARM_MEANS[decision.arm])
-        policy.update(context, decision.arm, reward)
+        policy.learn(Transition(context, decision.arm, reward))
         history.append((decision.arm, decision.propensity))
     return history
 
@@ -137,9 +137,9 @@ def test_bad_input_is_rejected_with_a_clear_error(case: Case) -> None:
     context = sample_context(case, np.random.default_rng(0))
     before = policy.to_dict()
     with pytest.raises(ValueError, match="arm"):
-        policy.update(context, K, 1.0)
+        policy.learn(Transition(context, K, 1.0))
     with pytest.raises(ValueError, match="reward"):
-        policy.update(context, 0, float("nan"))
+        policy.learn(Transition(context, 0, float("nan")))
     with pytest.raises(ValueError, match="eligible"):
         policy.probabilities(context, np.zeros(K, dtype=bool))
     with pytest.raises(ValueError, match="eligible"):
@@ -148,11 +148,11 @@ def test_bad_input_is_rejected_with_a_clear_error(case: Case) -> None:
         with pytest.raises(ValueError, match="context"):
             policy.probabilities(np.ones(D + 1))
         with pytest.raises(ValueError, match="finite"):
-            policy.update(np.full(case.context_shape, np.nan), 0, 1.0)
+            policy.learn(Transition(np.full(case.context_shape, np.nan), 0, 1.0))
     if case.n_states is not None:
         for state in (case.n_states, -1, 1.5, "0", None, True):
             with pytest.raises(ValueError, match="state"):
-                policy.update(state, 0, 1.0)
+                policy.learn(Transition(state, 0, 1.0))
     assert policy.to_dict() == before  # a rejected update changes nothing
 
 

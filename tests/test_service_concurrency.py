@@ -42,6 +42,7 @@ import redis
 
 from app.store.redis_store import PolicyKeys, unpack
 from sdm_core.bandits import LinUCB
+from sdm_core.learner import Transition
 from sdm_core.policies import make_policy
 from tests.servers import RedisServer, Service, wait_until
 
@@ -454,7 +455,7 @@ def test_no_reward_is_lost_or_learned_twice(backend: str, tmp_path: Path) -> Non
         if name == "greedy":
             reference = make_policy("epsilon_greedy", n_arms=len(ARMS), epsilon=0.2)
             for event in mine:
-                reference.update(None, ARMS.index(event.decision["arm"]), event.learned)
+                reference.learn(Transition(None, ARMS.index(event.decision["arm"]), event.learned))
             state = reference.to_dict()["state"]
             assert state["n"] == [arms[a]["n"] for a in ARMS]
             assert_close(

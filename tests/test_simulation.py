@@ -12,9 +12,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from sdm_core.bandits import Decision, ExploreThenCommit, LinUCB
+from sdm_core.bandits import ExploreThenCommit, LinUCB
 from sdm_core.bandits.etc import default_m
 from sdm_core.envs.base import BanditEnv, FloatArray
+from sdm_core.learner import Decision, Transition
 from sdm_core.simulation import (
     Policy,
     PolicyFactory,
@@ -95,7 +96,7 @@ class FixedArm:
     def select(self, context: FloatArray | None, rng: np.random.Generator) -> Decision:
         return Decision(arm=self.arm, propensity=1.0, probabilities=np.eye(3)[self.arm])
 
-    def update(self, context: FloatArray | None, arm: int, reward: float) -> None:
+    def learn(self, transition: Transition) -> None:
         pass
 
 
@@ -109,7 +110,7 @@ class Oracle:
         arm = int(np.argmax(self.env.expected_rewards(context)))
         return Decision(arm=arm, propensity=1.0, probabilities=np.eye(self.env.n_arms)[arm])
 
-    def update(self, context: FloatArray | None, arm: int, reward: float) -> None:
+    def learn(self, transition: Transition) -> None:
         pass
 
 

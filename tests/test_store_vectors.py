@@ -17,6 +17,7 @@ import pytest
 from app.policy_config import PolicyConfig, state_arrays
 from app.store.embedded import EmbeddedRedis
 from app.store.redis_store import RedisStore, raw
+from sdm_core.learner import Transition
 from sdm_core.tabular import QLearning
 from tests.servers import RedisServer
 
@@ -100,7 +101,7 @@ async def check_update_paths(config: PolicyConfig, url: str) -> None:
             status, _ = await store.record_reward(config.name, f"e{i}", part)
             assert status == "accepted"
         if not summed:
-            reference.update(x, arm, reward)
+            reference.learn(Transition(x, arm, reward))
             n[arm] += 1
             s[arm] += reward
     # Make the pending decisions due now, in decision order, as if their wait were over: the
@@ -113,7 +114,7 @@ async def check_update_paths(config: PolicyConfig, url: str) -> None:
     for i, (x, arm, reward) in enumerate(shared_vectors(config)):
         if i % 4 == 3 or config.reward_aggregation == "sum":
             learned = config.default_reward if i % 4 == 3 else reward
-            reference.update(x, arm, learned)
+            reference.learn(Transition(x, arm, learned))
             n[arm] += 1
             s[arm] += learned
 

@@ -26,6 +26,7 @@ from app.schemas import (
 )
 from app.settings import Settings
 from app.store.redis_store import RedisStore
+from sdm_core.learner import Transition
 from sdm_core.tabular import QLearning
 
 router = APIRouter(prefix="/v1/policies", tags=["policies"])
@@ -89,7 +90,9 @@ def checked_config(body: PolicyCreate, settings: Settings) -> PolicyConfig:
         raise bad_input(str(error), "params") from None
     try:  # the default reward must be one the algorithm can learn
         context = None if body.context_dim is None else [0.0] * body.context_dim
-        policy.update(0 if body.n_states is not None else context, 0, body.default_reward)
+        policy.learn(
+            Transition(0 if body.n_states is not None else context, 0, body.default_reward)
+        )
     except ValueError as error:
         raise bad_input(str(error), "default_reward") from None
     return config

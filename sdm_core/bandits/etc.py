@@ -15,8 +15,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sdm_core.bandits.base import BoolArray, FloatArray, argmax_probabilities
 from sdm_core.bandits.counting import CountingPolicy
+from sdm_core.learner import BoolArray, FloatArray, argmax_probabilities
 
 
 def default_m(horizon: int, n_arms: int) -> int:

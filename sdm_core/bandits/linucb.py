@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sdm_core.bandits.base import (
-    BanditPolicy,
+from sdm_core.bandits.base import BanditPolicy
+from sdm_core.learner import (
     BoolArray,
     FloatArray,
     argmax_probabilities,

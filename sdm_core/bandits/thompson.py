@@ -25,8 +25,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sdm_core.bandits.base import BoolArray, FloatArray
 from sdm_core.bandits.counting import CountingPolicy
+from sdm_core.learner import BoolArray, FloatArray
 
 
 @dataclass(kw_only=True)

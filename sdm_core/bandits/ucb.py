@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sdm_core.bandits.base import BoolArray, FloatArray, argmax_probabilities
 from sdm_core.bandits.counting import CountingPolicy
+from sdm_core.learner import BoolArray, FloatArray, argmax_probabilities
 
 
 @dataclass(kw_only=True)

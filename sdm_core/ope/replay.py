@@ -34,8 +34,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sdm_core.bandits import BanditPolicy
-from sdm_core.bandits.base import sample_indices
+from sdm_core.learner import DiscretePolicy, sample_indices
 from sdm_core.ope.estimate import Estimate
 from sdm_core.ope.logs import BoolArray, FloatArray, IntArray, LoggedEvents
 from sdm_core.ope.targets import Candidate, learn, policy_inputs
@@ -185,7 +184,7 @@ def replay(
 
 
 def _matches(
-    policy: BanditPolicy,
+    policy: DiscretePolicy,
     learning: bool,
     chunk: LoggedEvents,
     inputs: NDArray[Any] | None,

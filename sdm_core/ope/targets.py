@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sdm_core.bandits import BanditPolicy
+from sdm_core.learner import DiscretePolicy, Transition
 from sdm_core.ope.logs import DONE, FloatArray, LoggedEvents
 from sdm_core.policies import ALGORITHMS, make_policy
 from sdm_core.specs import (
@@ -62,10 +62,10 @@ class Candidate:
     """
 
     label: str
-    policy: BanditPolicy
+    policy: DiscretePolicy
     learning: bool
 
-    def fresh_policy(self) -> BanditPolicy:
+    def fresh_policy(self) -> DiscretePolicy:
         """An exact, independent copy of :attr:`policy` (learned state included)."""
         return copy.deepcopy(self.policy)
 
@@ -174,7 +174,7 @@ def _default_label(algorithm: str, params: Mapping[str, Any], learning: bool) ->
     return text if learning else f"{text} (fixed)"
 
 
-def _build(algorithm: str, params: dict[str, Any], shape: _LogShape) -> BanditPolicy:
+def _build(algorithm: str, params: dict[str, Any], shape: _LogShape) -> DiscretePolicy:
     """``make_policy`` with the values checked and completed from the log."""
     hints = hyperparameters(algorithm)
     for key, value in params.items():
@@ -207,7 +207,7 @@ def _build(algorithm: str, params: dict[str, Any], shape: _LogShape) -> BanditPo
     return make_policy(algorithm, **params)
 
 
-def _load_state(policy: BanditPolicy, state: object) -> None:
+def _load_state(policy: DiscretePolicy, state: object) -> None:
     if not isinstance(state, Mapping):
         raise ValueError(f"state must be an object, as in to_dict()['state'], got {state!r}")
     expected = set(policy.to_dict()["state"])
@@ -231,7 +231,7 @@ def _load_state(policy: BanditPolicy, state: object) -> None:
 # -- targets -----------------------------------------------------------------------------------
 
 
-def policy_inputs(policy: BanditPolicy, chunk: LoggedEvents) -> NDArray[Any] | None:
+def policy_inputs(policy: DiscretePolicy, chunk: LoggedEvents) -> NDArray[Any] | None:
     """What ``policy`` reads of each event of ``chunk``: the state ids ``(n,)`` for Q-learning,
     else the contexts (``(n, d)``, ``(n, K, d)`` or ``None``)."""
     if chunk.n_arms != policy.n_arms:
@@ -246,7 +246,7 @@ def policy_inputs(policy: BanditPolicy, chunk: LoggedEvents) -> NDArray[Any] | N
     return chunk.contexts
 
 
-def fixed_target(policy: BanditPolicy) -> Target:
+def fixed_target(policy: DiscretePolicy) -> Target:
     """``pi(. | x_i)`` of a fixed ``policy`` for every event of a chunk (its state only read).
 
     >>> from sdm_core.ope.logs import read_jsonl
@@ -264,7 +264,7 @@ def fixed_target(policy: BanditPolicy) -> Target:
     return target
 
 
-def progressive_target(policy: BanditPolicy, block: int = 1000) -> Target:
+def progressive_target(policy: DiscretePolicy, block: int = 1000) -> Target:
     """``pi(. | x_i)`` of ``policy`` trained on every earlier logged event (progressive
     validation): what estimators weigh to evaluate "the candidate trained on this log as it
     went".
@@ -299,12 +299,13 @@ def progressive_target(policy: BanditPolicy, block: int = 1000) -> Target:
     return target
 
 
-def learn(policy: BanditPolicy, chunk: LoggedEvents, inputs: NDArray[Any] | None, i: int) -> None:
-    """``policy`` learns logged event ``i`` of ``chunk`` (``inputs`` from :func:`policy_inputs`)."""
+def learn(policy: DiscretePolicy, chunk: LoggedEvents, inputs: NDArray[Any] | None, i: int) -> None:
+    """``policy`` learns logged event ``i`` of ``chunk`` (``inputs`` from :func:`policy_inputs`):
+    a session step with the state it led to (or its end), a bandit round alone."""
+    obs = None if inputs is None else inputs[i]
     arm, reward = int(chunk.arms[i]), float(chunk.rewards[i])
-    if isinstance(policy, QLearning):
-        assert inputs is not None and chunk.next_states is not None
-        next_state = int(chunk.next_states[i])
-        policy.update(int(inputs[i]), arm, reward, None if next_state == DONE else next_state)
-    else:
-        policy.update(None if inputs is None else inputs[i], arm, reward)
+    if chunk.next_states is None:
+        policy.learn(Transition(obs, arm, reward))
+        return
+    next_state = int(chunk.next_states[i])
+    policy.learn(Transition(obs, arm, reward, next_state, terminated=next_state == DONE))

@@ -48,10 +48,11 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from sdm_core import dp
-from sdm_core.bandits import BanditPolicy, LinUCB
+from sdm_core.bandits import LinUCB
 from sdm_core.bandits.counting import CountingPolicy
 from sdm_core.dp import FloatArray, IntArray
 from sdm_core.envs.landing_mdp import LandingPageMDP, TabularModel
+from sdm_core.learner import DiscretePolicy, Transition
 from sdm_core.policies import ALGORITHMS, make_policy
 from sdm_core.simulation.runner import Z_95, ProgressCallback, check_seeds, distinct_specs
 from sdm_core.specs import ParamValue, PolicySpec, parse_policy_spec
@@ -120,7 +121,7 @@ def greedy_value(model: TabularModel, actions: IntArray) -> float:
 class Learner:
     """A policy and what it sees of a step: its Table 1 row decides (see the module docstring)."""
 
-    policy: BanditPolicy
+    policy: DiscretePolicy
     n_states: int
     setting: Setting = field(init=False)
     _one_hot: FloatArray = field(init=False, repr=False)
@@ -143,10 +144,12 @@ class Learner:
 
     def update(self, state: int, action: int, reward: float, next_state: int | None) -> None:
         """A full step for Q-learning (``None`` ends the episode); the reward alone otherwise."""
+        obs = self.context(state)
         if isinstance(self.policy, QLearning):
-            self.policy.update(state, action, reward, next_state=next_state)
+            done = next_state is None
+            self.policy.learn(Transition(obs, action, reward, next_state, terminated=done))
         else:
-            self.policy.update(self.context(state), action, reward)
+            self.policy.learn(Transition(obs, action, reward))
 
     def greedy_actions(self) -> IntArray:
         """The action the learned estimates rank first in every state, ties to the lowest."""

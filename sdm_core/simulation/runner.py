@@ -38,8 +38,8 @@ from typing import Protocol
 
 import numpy as np
 
-from sdm_core.bandits import BanditPolicy, Decision
 from sdm_core.envs.base import BanditEnv, FloatArray
+from sdm_core.learner import Decision, DiscretePolicy, Transition
 from sdm_core.policies import ALGORITHMS, make_policy
 from sdm_core.specs import PolicySpec, parse_policy_spec
 
@@ -53,11 +53,11 @@ ProgressCallback = Callable[[int], None]
 
 
 class Policy(Protocol):
-    """What the runner needs of a policy: the ``select``/``update`` pair of every bandit."""
+    """What the runner needs of a policy: the ``select``/``learn`` pair of every learner."""
 
     def select(self, context: FloatArray | None, rng: np.random.Generator) -> Decision: ...
 
-    def update(self, context: FloatArray | None, arm: int, reward: float) -> None: ...
+    def learn(self, transition: Transition) -> None: ...
 
 
 PolicyFactory = Callable[[np.random.Generator], Policy]
@@ -129,7 +129,7 @@ def build_policy(
     env: BanditEnv,
     horizon: int,
     rng: np.random.Generator | None = None,
-) -> BanditPolicy:
+) -> DiscretePolicy:
     """A new policy for ``spec``, completed with what the environment and the run know.
 
     ``n_arms`` is the environment's; LinUCB's ``context_dim`` is the last axis of its
@@ -199,7 +199,7 @@ def _run_one_seed(
 ) -> float:
     """Fill ``gaps[t] = max_k mu(x_t, k) - mu(x_t, a_t)``; the total reward drawn."""
     sample_context, expected_rewards = env.sample_context, env.expected_rewards
-    sample_reward, select, update = env.sample_reward, policy.select, policy.update
+    sample_reward, select, learn = env.sample_reward, policy.select, policy.learn
     total_reward = 0.0
     horizon = len(gaps)
     for start in range(0, horizon, PROGRESS_EVERY):
@@ -209,7 +209,7 @@ def _run_one_seed(
             mu = expected_rewards(x)
             arm = select(x, policy_rng).arm
             reward = sample_reward(x, arm, reward_rng)
-            update(x, arm, reward)
+            learn(Transition(x, arm, reward))
             gaps[t] = mu.max() - mu[arm]
             total_reward += reward
         if progress is not None:

@@ -15,7 +15,7 @@ Dayan 1992).
 
 The behaviour policy is the notes' epsilon-greedy ``pi_b``: ``argmax_a Q(s, a)`` (ties split
 evenly) with probability ``1 - epsilon``, uniform otherwise. Here ``epsilon`` is the
-``exploration`` rate that mixes every policy of :mod:`sdm_core.bandits.base`, so the logged
+``exploration`` rate that mixes every policy of :mod:`sdm_core.learner`, so the logged
 propensity of every step is exact and never zero.
 
 The state is a state id ``s`` in ``[0, n_states)``; it takes the place of a bandit's context in
@@ -32,22 +32,22 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-from sdm_core.bandits.base import (
-    BanditPolicy,
+from sdm_core.learner import (
+    DiscretePolicy,
     FloatArray,
+    IntArray,
+    Transition,
     argmax_probabilities,
     batch_argmax_probabilities,
     eligible_mask,
     eligible_masks,
 )
 
-IntArray = NDArray[np.int64]
-
 
 @dataclass(kw_only=True)
-class QLearning(BanditPolicy):
+class QLearning(DiscretePolicy):
     """Tabular Q-learning over ``n_states`` states and ``n_arms`` actions.
 
     Parameters:
@@ -123,6 +123,12 @@ class QLearning(BanditPolicy):
         self.visits[s, arm] += 1.0
         step = self.alpha / float(self.visits[s, arm]) ** self.alpha_decay
         self.Q[s, arm] += step * (target - float(self.Q[s, arm]))
+
+    def learn(self, transition: Transition) -> None:
+        """Learn one step; a truncated step still bootstraps from ``next_obs``, a terminal one
+        does not."""
+        next_state = None if transition.terminated else transition.next_obs
+        self.update(transition.obs, int(transition.action), float(transition.reward), next_state)
 
     def greedy_actions(self) -> IntArray:
         """``argmax_a Q(s, a)`` for every state, ties to the lowest action."""
