@@ -30,7 +30,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from statistics import NormalDist
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar, Literal, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -38,6 +38,10 @@ from numpy.typing import ArrayLike, NDArray
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.int64]
+
+#: What a policy decides on: nothing (context-free), a context vector (``(d,)``, or ``(K, d)``
+#: per-arm contexts), or a state id of a tabular environment.
+Observes = Literal["nothing", "context", "state"]
 
 #: The standard normal quantile of a two-sided 95% interval (1.96).
 Z_95 = NormalDist().inv_cdf(0.975)
@@ -84,6 +88,8 @@ class DiscretePolicy:
     """
 
     algorithm: ClassVar[str]
+    #: What the policy decides on (generic code reads this, never the concrete class).
+    observes: ClassVar[Observes] = "nothing"
     #: State fields recomputed from the others after loading, never serialized.
     derived_fields: ClassVar[tuple[str, ...]] = ()
 
@@ -142,10 +148,7 @@ class DiscretePolicy:
 
     def ignores_context(self) -> bool:
         """Whether the distribution is the same for every context (context-free policies)."""
-        try:
-            return self.check_context(None) is None
-        except ValueError:  # the policy needs a context
-            return False
+        return self.observes == "nothing"
 
     def policy_probabilities(
         self, context: FloatArray | None, mask: BoolArray | None

@@ -98,6 +98,7 @@ class FirstCoordinate(DiscretePolicy):
     """A test policy with a context and no vectorized override: greedy on ``x[k]``."""
 
     algorithm = "first-coordinate"
+    observes = "context"
 
     def check_context(self, context: object) -> FloatArray:
         if context is None:

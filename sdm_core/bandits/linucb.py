@@ -72,6 +72,7 @@ class LinUCB(BanditPolicy):
     """
 
     algorithm = "linucb"
+    observes = "context"
     derived_fields = ("A_inv", "theta")
 
     context_dim: int

@@ -46,7 +46,6 @@ from sdm_core.ope.uncertainty import (
     percentile_interval,
     standard_error,
 )
-from sdm_core.tabular import QLearning
 
 #: ``propensity * |eligible|`` within this of 1 counts as uniformly random logging.
 UNIFORM_TOLERANCE = 1e-6
@@ -102,7 +101,7 @@ def replay(
     when the log does not fit the candidate (arms, context shape).
     """
     policy = candidate.fresh_policy()
-    if isinstance(policy, QLearning):
+    if policy.observes == "state":
         raise ValueError(
             f"candidate {candidate.label!r}: replay evaluates bandit candidates; a qlearning "
             "policy acts on sessions, where learning each matched step as a one-shot round is "

@@ -39,7 +39,6 @@ from sdm_core.specs import (
     hyperparameters,
     parse_policy_spec,
 )
-from sdm_core.tabular import QLearning
 
 #: ``pi(. | x_i)`` of every event of a chunk, shape ``(n, K)``.
 Target = Callable[[LoggedEvents], FloatArray]
@@ -239,7 +238,7 @@ def policy_inputs(policy: DiscretePolicy, chunk: LoggedEvents) -> NDArray[Any] |
             f"the log has {chunk.n_arms} arms {list(chunk.arm_names)}, the candidate "
             f"{policy.n_arms}"
         )
-    if isinstance(policy, QLearning):
+    if policy.observes == "state":
         if chunk.states is None:
             raise ValueError("a qlearning candidate reads each step's state: the log has none")
         return chunk.states

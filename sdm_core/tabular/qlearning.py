@@ -70,6 +70,7 @@ class QLearning(DiscretePolicy):
     """
 
     algorithm = "qlearning"
+    observes = "state"
 
     n_states: int
     gamma: float = 0.95
