@@ -11,24 +11,27 @@ from __future__ import annotations
 from collections.abc import Awaitable, Callable
 from typing import Annotated
 
-from fastapi import Depends, Header, Request
+from fastapi import Depends, Request, Security
+from fastapi.security import APIKeyHeader
 
 from app.errors import ProblemError
+from app.middleware import KEY_SCOPE
 from app.settings import Scope, Settings
+
+#: The key as the OpenAPI document shows it (Swagger UI's "Authorize" sends it); the value was
+#: checked by the middleware.
+API_KEY = APIKeyHeader(name="X-API-Key", auto_error=False)
 
 
 def require(scope: Scope) -> Callable[..., Awaitable[None]]:
-    """A dependency that lets through requests whose key has ``scope`` (or admin)."""
+    """A dependency that lets through requests whose key has ``scope`` (or admin). The key was
+    checked by :class:`app.middleware.Gate` before the body was read; its scope is here."""
 
-    async def check(
-        request: Request,
-        x_api_key: Annotated[str | None, Header()] = None,
-        ocp_apim_subscription_key: Annotated[str | None, Header()] = None,
-    ) -> None:
+    async def check(request: Request, _: Annotated[str | None, Security(API_KEY)] = None) -> None:
         settings: Settings = request.app.state.settings
         if not settings.keys:
             return
-        found = settings.scope_of(x_api_key or ocp_apim_subscription_key)
+        found = request.scope.get(KEY_SCOPE)
         if found is None:
             raise ProblemError(
                 401,

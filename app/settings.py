@@ -11,6 +11,8 @@ from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 Scope = Literal["admin", "client"]
+#: Shortest API key accepted: guessing a key of 16 random URL-safe characters is out of reach.
+MIN_KEY_LENGTH = 16
 
 
 class Settings(BaseSettings):
@@ -53,10 +55,58 @@ class Settings(BaseSettings):
         "time of common client pools and load balancers (60 s), so that they close first: a "
         "request sent as the server closes its connection gets no answer.",
     )
+    public_docs: bool | None = Field(
+        None,
+        description="/docs, /redoc and /openapi.json without a key; unset: only when no keys "
+        "are configured.",
+    )
+    public_metrics: bool | None = Field(
+        None,
+        description="/metrics (which names policies and arms) without a key; unset: only when "
+        "no keys are configured.",
+    )
+    allowed_hosts: str = Field(
+        "",
+        description="Host header names accepted besides loopback ones (comma-separated). "
+        "Without keys only loopback names and these are served (DNS rebinding); with keys, if "
+        "set, only these.",
+    )
+    bind_host: str = Field(
+        "127.0.0.1", description="The address sdm serve listens on (set by sdm serve)."
+    )
+    worker_healthcheck_seconds: int = Field(
+        30,
+        ge=1,
+        description="How long a starting worker may take to answer uvicorn's health check "
+        "before it is killed and started again.",
+    )
     max_body_bytes: int = Field(1_048_576, gt=0, description="Largest request body accepted.")
+    max_log_entry_bytes: int = Field(
+        65_536,
+        gt=0,
+        description="Largest log entry of one decision, its context included (a decide or "
+        "rank whose context makes it larger is refused with 413): with "
+        "SDM_EVENT_LOG_MAX_ENTRIES, what one policy's log can hold at most.",
+    )
     max_arms: int = Field(1000, gt=0, description="Most arms a policy may have.")
-    max_context_dim: int = Field(4096, gt=0, description="Largest context dimension.")
-    max_states: int = Field(100_000, gt=0, description="Most states of a qlearning policy.")
+    max_context_dim: int = Field(
+        256,
+        gt=0,
+        description="Largest context dimension: a reward with a dense context costs Redis "
+        "O(d^2) work (see the README's limits).",
+    )
+    max_states: int = Field(
+        5_000,
+        gt=0,
+        description="Most states of a qlearning policy: each process re-reads the table when "
+        "it moves (see the README's limits).",
+    )
+    max_model_numbers: int = Field(
+        2**21,
+        gt=0,
+        description="Most numbers in one policy's model: K d^2 for LinUCB (d^2 with a shared "
+        "model), n_states K for qlearning (16 MiB).",
+    )
     personalizer_policy: str = Field(
         "personalizer",
         pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$",
@@ -80,14 +130,36 @@ class Settings(BaseSettings):
 
     @cached_property
     def keys(self) -> dict[str, Scope]:
-        """The configured API keys and their scopes."""
+        """The configured API keys and their scopes; ``ValueError`` naming the entry at fault
+        for anything but ``scope:key`` entries with distinct keys of at least
+        :data:`MIN_KEY_LENGTH` characters and no whitespace."""
         keys: dict[str, Scope] = {}
-        for item in filter(None, (part.strip() for part in self.api_keys.split(","))):
-            scope, _, key = item.partition(":")
-            if scope not in ("admin", "client") or not key:
-                raise ValueError('SDM_API_KEYS entries must be "admin:<key>" or "client:<key>"')
+        if not self.api_keys.strip():
+            return keys
+        for position, item in enumerate(self.api_keys.split(","), start=1):
+            scope, colon, key = item.strip().partition(":")
+            where = f"SDM_API_KEYS entry {position}"
+            if scope not in ("admin", "client") or not colon:
+                raise ValueError(f'{where} must be "admin:<key>" or "client:<key>"')
+            if key != key.strip() or any(c.isspace() for c in key):
+                raise ValueError(f"{where}: the key contains whitespace")
+            if len(key) < MIN_KEY_LENGTH:
+                raise ValueError(
+                    f"{where}: the key has {len(key)} characters; keys need at least "
+                    f"{MIN_KEY_LENGTH}, e.g. from `openssl rand -hex 24`"
+                )
+            if key in keys:
+                raise ValueError(f"{where}: the key is listed twice; give each scope its own key")
             keys[key] = scope  # type: ignore[assignment]
         return keys
+
+    @property
+    def docs_are_public(self) -> bool:
+        return not self.keys if self.public_docs is None else self.public_docs
+
+    @property
+    def metrics_are_public(self) -> bool:
+        return not self.keys if self.public_metrics is None else self.public_metrics
 
     def scope_of(self, key: str | None) -> Scope | None:
         """The scope of ``key``, compared in constant time against every configured key."""

@@ -37,7 +37,7 @@ from sdm_core.cli import app as cli
 from tests.servers import REPO, running, wait_until
 
 CONTAINER_PORT = 8000
-ADMIN_KEY, CLIENT_KEY = "deploy-admin-key", "deploy-client-key"
+ADMIN_KEY, CLIENT_KEY = "deploy-admin-key-01", "deploy-client-key-01"
 API_KEYS = f"admin:{ADMIN_KEY},client:{CLIENT_KEY}"
 
 
@@ -362,7 +362,8 @@ def test_every_api_variable_is_a_setting_and_every_setting_can_be_set() -> None:
     # SDM_WORKERS is read by the image's CMD. The image fixes SDM_DATA_DIR, and the compose
     # Redis is one node, never a cluster; any other new setting belongs in api.environment.
     assert set(environment) - settings == {"SDM_WORKERS"}
-    assert settings - set(environment) == {"SDM_DATA_DIR", "SDM_REDIS_CLUSTER"}
+    # sdm serve sets SDM_BIND_HOST from its --host.
+    assert settings - set(environment) == {"SDM_DATA_DIR", "SDM_REDIS_CLUSTER", "SDM_BIND_HOST"}
     assert environment["SDM_WORKERS"] == "2"
     assert service("api", {"SDM_WORKERS": "4"})["environment"]["SDM_WORKERS"] == "4"
     url = urlparse(environment["SDM_REDIS_URL"])

@@ -12,7 +12,7 @@ import pytest
 
 from tests.servers import REPO, Service
 
-ADMIN, CLIENT = "adm-9f2c4e7d", "cli-51b0a8e3"
+ADMIN, CLIENT = "adm-9f2c4e7d-5a61b3", "cli-51b0a8e3-7c2d90"
 
 
 @pytest.fixture(scope="module")
