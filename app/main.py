@@ -10,6 +10,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import gc
+import multiprocessing
+import os
 from collections.abc import AsyncIterator
 
 from fastapi import FastAPI
@@ -19,12 +21,14 @@ import sdm_core
 from app import errors
 from app.api import decisions, evaluate, events, health, policies, rewards
 from app.engine import DecisionEngine
-from app.middleware import BodySizeLimit, RequestMetrics
+from app.lifecycle import PARENT_PID, DataDirLock, die_with_parent_process
+from app.middleware import Gate
 from app.personalizer import routes as personalizer
 from app.personalizer.loop import PersonalizerLoop
 from app.settings import Settings
 from app.store.embedded import EmbeddedRedis
 from app.store.redis_store import RedisStore
+from app.sweeper import Sweeper
 
 DESCRIPTION = """
 Decisions for applications: ask **decide** which arm (landing page, layout, offer) to show for a
@@ -41,6 +45,8 @@ existing Personalizer clients can point here.
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
+    if PARENT_PID in os.environ and multiprocessing.parent_process() is not None:
+        die_with_parent_process(int(os.environ[PARENT_PID]))  # a worker of sdm serve
     settings = settings or Settings()
     settings.keys  # noqa: B018 - a malformed SDM_API_KEYS fails at start, not at first request
 
@@ -49,7 +55,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # Requests are served one at a time per process, on small matrices: BLAS threads only
         # spin (with 2 threads a Personalizer reward cost 3.9 ms of API CPU instead of 0.8).
         threadpool_limits(limits=1, user_api="blas")
-        embedded = EmbeddedRedis(settings.data_dir) if settings.redis_url is None else None
+        # Served by uvicorn itself with no Redis URL: this process owns the data directory.
+        lock = DataDirLock(settings.data_dir) if settings.redis_url is None else None
+        embedded = EmbeddedRedis(settings.data_dir) if lock is not None else None
         url = embedded.url if embedded is not None else settings.redis_url
         assert url is not None
         store = RedisStore.from_url(
@@ -59,6 +67,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             retention_seconds=settings.event_retention_seconds,
             cluster=settings.redis_cluster,
             max_connections=settings.redis_max_connections,
+            max_entry_bytes=settings.max_log_entry_bytes,
         )
         engine = DecisionEngine(store, settings)
         app.state.store, app.state.engine = store, engine
@@ -68,7 +77,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         gc.collect()
         gc.freeze()
         stop = asyncio.Event()
-        sweeper = asyncio.create_task(engine.run_sweeper(stop))
+        sweeper = asyncio.create_task(Sweeper(store, settings).run(stop))
         try:
             yield
         finally:
@@ -77,6 +86,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             await store.close()
             if embedded is not None:
                 embedded.shutdown()
+            if lock is not None:
+                lock.release()
 
     app = FastAPI(
         title="sdm decision service",
@@ -89,6 +100,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     routers = (policies, decisions, rewards, events, evaluate, health)
     for router in (*(module.router for module in routers), *personalizer.routers):
         app.include_router(router)
-    app.add_middleware(RequestMetrics)
-    app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(Gate, settings=settings)
     return app

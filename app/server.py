@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
+import contextlib
+import importlib
 import ipaddress
 import os
 import shutil
 import signal
 import socket
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import uvicorn
 
+from app.lifecycle import PARENT_PID, DataDirLock
 from app.settings import Settings
-from app.store.embedded import EmbeddedRedis
 
 
 def is_loopback(host: str) -> bool:
@@ -35,11 +38,14 @@ def serve(
     redis_url: str | None,
     access_log: bool = False,
 ) -> None:
-    """Run the service until interrupted. Raises ``ValueError`` for a setting it refuses."""
+    """Run the service until interrupted. Raises ``ValueError`` for a setting it refuses, and
+    :class:`app.lifecycle.DataDirInUseError` if another service runs on ``data_dir``."""
     os.environ["SDM_DATA_DIR"] = str(data_dir)
+    os.environ["SDM_BIND_HOST"] = host
     if redis_url is not None:
         os.environ["SDM_REDIS_URL"] = redis_url
     settings = Settings()
+    settings.keys  # noqa: B018 - a malformed SDM_API_KEYS fails here, before anything starts
     if not settings.keys and not is_loopback(host):
         raise ValueError(
             f"refusing to listen on {host} without API keys: set SDM_API_KEYS "
@@ -47,28 +53,47 @@ def serve(
         )
     if workers < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
+    lock = DataDirLock(settings.data_dir)
     # uvicorn re-raises the SIGTERM it stopped on once it has shut down; exiting through
     # SystemExit instead lets the embedded Redis below save and stop.
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(0))
-    embedded = EmbeddedRedis(settings.data_dir) if settings.redis_url is None else None
+    embedded = None
     try:
-        if embedded is not None:  # one server for every worker process
+        if settings.redis_url is None:  # one server for every worker process
+            from app.store.embedded import EmbeddedRedis  # not imported by the workers
+
+            embedded = EmbeddedRedis(settings.data_dir)
             os.environ["SDM_REDIS_URL"] = embedded.url
         if workers > 1:  # /metrics adds up the workers' counters
             metrics_dir = settings.data_dir / "prometheus"
             shutil.rmtree(metrics_dir, ignore_errors=True)
             metrics_dir.mkdir(parents=True)
             os.environ["PROMETHEUS_MULTIPROC_DIR"] = str(metrics_dir)
-        uvicorn.run(
-            "app.main:create_app",
-            factory=True,
-            host=host,
-            port=port,
-            workers=workers,
-            access_log=access_log,
-            timeout_keep_alive=settings.keep_alive_seconds,
-            log_level="info",
-        )
+            os.environ[PARENT_PID] = str(os.getpid())  # workers die with this process
+        with light_main_module():
+            uvicorn.run(
+                "app.main:create_app",
+                factory=True,
+                host=host,
+                port=port,
+                workers=workers,
+                access_log=access_log,
+                log_level="info",
+                timeout_keep_alive=settings.keep_alive_seconds,
+                timeout_worker_healthcheck=settings.worker_healthcheck_seconds,
+            )
     finally:
         if embedded is not None:
             embedded.shutdown()
+        lock.release()
+
+
+@contextlib.contextmanager
+def light_main_module() -> Iterator[None]:
+    """Workers start from :mod:`app.spawn`, not from the ``sdm`` command line (see there)."""
+    main = sys.modules["__main__"]
+    sys.modules["__main__"] = importlib.import_module("app.spawn")
+    try:
+        yield
+    finally:
+        sys.modules["__main__"] = main
