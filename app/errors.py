@@ -2,12 +2,23 @@
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from redis.exceptions import BusyLoadingError, ConnectionError, TimeoutError
+from redis.exceptions import (
+    BusyLoadingError,
+    ConnectionError,
+    MasterDownError,
+    OutOfMemoryError,
+    ReadOnlyError,
+    RedisError,
+    ResponseError,
+    TimeoutError,
+    TryAgainError,
+)
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.personalizer.errors import error_response, is_personalizer
@@ -15,6 +26,10 @@ from app.store.redis_store import PolicyNotFoundError
 
 PROBLEM = "application/problem+json"
 RETRY_AFTER_SECONDS = "1"
+log = logging.getLogger("sdm.errors")
+#: Redis errors that mean "not now" (a long script, out of memory, a failing snapshot, a
+#: replica, a cluster moving slots), by their error code, which a script's error carries too.
+UNAVAILABLE_CODES = ("BUSY", "OOM", "MISCONF", "READONLY", "MASTERDOWN", "TRYAGAIN", "NOREPLICAS")
 
 
 class ProblemError(Exception):
@@ -75,6 +90,19 @@ def storage_unavailable(event_id: str | None = None) -> ProblemError:
     )
 
 
+def redis_unavailable(error: RedisError) -> bool:
+    """Whether a Redis error means the service should answer 503 and be retried: Redis down or
+    slow, or an error reply meaning "not now"."""
+    if isinstance(error, ConnectionError | TimeoutError | BusyLoadingError):
+        return True
+    if isinstance(error, OutOfMemoryError | ReadOnlyError | TryAgainError | MasterDownError):
+        return True
+    message = str(error)
+    return isinstance(error, ResponseError) and any(
+        message.startswith(f"{code} ") or f"-{code} " in message for code in UNAVAILABLE_CODES
+    )
+
+
 def bad_input(detail: str, field: str) -> ProblemError:
     return ProblemError(422, "Invalid request", detail, field)
 
@@ -124,3 +152,15 @@ def install(app: FastAPI) -> None:
 
     for redis_error in (ConnectionError, TimeoutError, BusyLoadingError, OSError):
         app.add_exception_handler(redis_error, on_redis_down)
+
+    @app.exception_handler(ResponseError)
+    async def on_redis_error(request: Request, error: ResponseError) -> JSONResponse:
+        if redis_unavailable(error):
+            return storage_unavailable().answer(request)
+        return await on_bug(request, error)
+
+    @app.exception_handler(Exception)
+    async def on_bug(request: Request, error: Exception) -> JSONResponse:
+        log.error("internal error on %s %s", request.method, request.url.path, exc_info=error)
+        detail = "the service failed on this request; its log says why"
+        return ProblemError(500, "Internal error", detail).answer(request)

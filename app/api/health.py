@@ -1,4 +1,7 @@
-"""Operations: liveness, readiness (Redis reachable) and Prometheus metrics. No key needed."""
+"""Operations: liveness, readiness (Redis reachable and taking writes) and Prometheus metrics.
+
+The probes need no key; ``/metrics`` needs one when keys are configured (``SDM_PUBLIC_METRICS``).
+"""
 
 from __future__ import annotations
 
@@ -16,18 +19,22 @@ async def healthz() -> dict[str, str]:
     return {"status": "ok"}
 
 
-@router.get("/readyz", summary="Redis answers: the service can decide and learn")
+@router.get("/readyz", summary="Redis answers and takes writes: the service can decide and learn")
 async def readyz(store: StoreDep) -> dict[str, str]:
     try:
         await store.ping()
+        full = await store.out_of_memory()
     except Exception:
-        raise ProblemError(
-            503,
-            "Storage unavailable",
-            "Redis does not answer",
-            headers={"Retry-After": RETRY_AFTER_SECONDS},
-        ) from None
+        raise not_ready("Redis does not answer") from None
+    if full:
+        raise not_ready("Redis is out of memory (maxmemory reached): it refuses writes")
     return {"status": "ready"}
+
+
+def not_ready(detail: str) -> ProblemError:
+    return ProblemError(
+        503, "Storage unavailable", detail, headers={"Retry-After": RETRY_AFTER_SECONDS}
+    )
 
 
 @router.get("/metrics", summary="Prometheus metrics", response_class=Response)
