@@ -35,7 +35,10 @@ def context_vector(
         )
     if isinstance(context, Mapping):
         return hash_features(context, dim)
-    x = np.asarray(context, dtype=np.float64)
+    try:
+        x = np.asarray(context, dtype=np.float64)
+    except ValueError:  # rows of different lengths
+        raise bad_input("context rows must all have the same length", "context") from None
     shapes = per_arm if config.shared_model else [(dim,), *per_arm]
     if x.shape not in shapes:
         expected = " or ".join(str(list(shape)) for shape in shapes)

@@ -21,6 +21,10 @@ from sdm_core.policies import make_policy
 #: How a reward changes the learned state: counts and sums only, LinUCB's A_k and b_k too, or a
 #: Q-learning step on the table of a session's states.
 Kind = Literal["counts", "linucb", "qlearning"]
+#: The largest magnitude of a reward (and a default reward): no sum of them overflows float64.
+MAX_REWARD = 1e9
+#: Rewards of the policies behind the Personalizer routes, as Personalizer bounds them.
+PERSONALIZER_REWARD_BOUND = 1.0
 #: How several rewards for one decision combine: the first one counts, or all within the wait.
 Aggregation = Literal["earliest", "sum"]
 
@@ -53,6 +57,11 @@ class PolicyConfig:
     def shared_model(self) -> bool:
         """LinUCB with one ridge regression for all arms (contexts carry action features)."""
         return bool(self.params.get("shared_model", False))
+
+    @property
+    def reward_bound(self) -> float:
+        """The largest magnitude of a reward this policy learns."""
+        return MAX_REWARD if self.personalizer is None else PERSONALIZER_REWARD_BOUND
 
     @property
     def n_arms(self) -> int:

@@ -4,13 +4,33 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, Strict, StringConstraints
+from pydantic import BaseModel, ConfigDict, Field, Strict, StringConstraints
+
+from app.policy_config import MAX_REWARD
+from sdm_core.features import MAX_FEATURE_VALUE
+
+#: The most named features of a dict context.
+MAX_FEATURES = 1000
 
 PolicyName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")]
 EventId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.:\-]{1,128}$")]
 ArmName = Annotated[str, StringConstraints(min_length=1, max_length=128)]
-FeatureValue = FiniteFloat | int | bool | str
-Context = list[FiniteFloat] | list[list[FiniteFloat]] | dict[str, FeatureValue]
+#: A context coordinate or feature value: bounded, so that LinUCB's ``A += x x^T`` cannot overflow.
+Coordinate = Annotated[
+    float, Field(ge=-MAX_FEATURE_VALUE, le=MAX_FEATURE_VALUE, allow_inf_nan=False)
+]
+FeatureName = Annotated[str, StringConstraints(min_length=1, max_length=256)]
+FeatureValue = (
+    Coordinate | Annotated[bool, Strict()] | Annotated[str, StringConstraints(max_length=1024)]
+)
+Context = (
+    list[Coordinate]
+    | list[list[Coordinate]]
+    | Annotated[dict[FeatureName, FeatureValue], Field(max_length=MAX_FEATURES)]
+)
+#: A reward: bounded, so that no sum of rewards overflows; a policy of the Personalizer routes
+#: takes rewards in [-1, 1] (see ``PolicyConfig.reward_bound``).
+Reward = Annotated[float, Field(ge=-MAX_REWARD, le=MAX_REWARD, allow_inf_nan=False)]
 Algorithm = Literal["etc", "ucb", "linucb", "epsilon_greedy", "thompson", "qlearning"]
 SessionId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.:\-]{1,128}$")]
 StateId = Annotated[int, Strict(), Field(ge=0, description="A state id in [0, n_states).")]
@@ -61,7 +81,7 @@ class PolicyCreate(BaseModel):
         description="Uniform mixing rate (qlearning: the epsilon of its epsilon-greedy policy).",
     )
     reward_wait_seconds: float = Field(600.0, gt=0, le=30 * 86_400)
-    default_reward: FiniteFloat = 0.0
+    default_reward: Reward = 0.0
 
 
 class PolicyOut(BaseModel):
@@ -161,7 +181,7 @@ class RewardRequest(BaseModel):
     )
 
     event_id: EventId
-    reward: FiniteFloat
+    reward: Reward
     next_state: StateId | None = Field(
         None, description="qlearning: the state the step led to (the session goes on)."
     )

@@ -51,6 +51,8 @@ FeatureObjects = Sequence[Mapping[str, Any]]
 #: The largest magnitude of a feature value: squares of products of two stay far from overflow
 #: in LinUCB's ``A += x x^T``, and a larger value is a unit mistake more often than a signal.
 MAX_FEATURE_VALUE = 1e6
+#: The deepest nesting of objects and lists in a feature (recursion stays far from its limit).
+MAX_FEATURE_DEPTH = 32
 #: The most crossed tokens one call builds (context and slot tokens times each action's, over
 #: all actions): the work is quadratic in the features sent, so it is bounded.
 MAX_CROSSED_TOKENS = 100_000
@@ -71,13 +73,17 @@ def flatten_features(objects: FeatureObjects | None, prefix: str = "") -> dict[s
     """
     tokens: dict[str, float] = {}
 
-    def add(name: str, value: object) -> None:
+    def add(name: str, value: object, depth: int = 1) -> None:
+        if depth > MAX_FEATURE_DEPTH:
+            raise ValueError(
+                f"feature {name[:80]!r} is nested more than {MAX_FEATURE_DEPTH} levels deep"
+            )
         if isinstance(value, Mapping):
             for key, inner in value.items():
                 if not str(key).startswith("_"):
-                    add(f"{name}.{key}" if name else str(key), inner)
+                    add(f"{name}.{key}" if name else str(key), inner, depth + 1)
         elif value is None:
-            add(name, "null")
+            add(name, "null", depth)
         elif isinstance(value, str):
             token = f"{name}={value}"
             tokens[token] = tokens.get(token, 0.0) + 1.0
@@ -90,7 +96,7 @@ def flatten_features(objects: FeatureObjects | None, prefix: str = "") -> dict[s
             tokens[name] = tokens.get(name, 0.0) + float(value)
         elif isinstance(value, list | tuple):
             for i, item in enumerate(value):
-                add(name if isinstance(item, str) else f"{name}[{i}]", item)
+                add(name if isinstance(item, str) else f"{name}[{i}]", item, depth + 1)
         else:
             raise ValueError(f"feature {name!r} has a value of type {type(value).__name__}")
 

@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
+import typing
 from dataclasses import dataclass
 from statistics import NormalDist
 from typing import Any, ClassVar, Literal, Protocol
@@ -97,6 +99,7 @@ class DiscretePolicy:
     exploration: float = 0.0
 
     def __post_init__(self) -> None:
+        check_hyperparameters(self)
         if self.n_arms < 1:
             raise ValueError(f"n_arms must be at least 1, got {self.n_arms}")
         if not 0.0 <= self.exploration <= 1.0:
@@ -215,6 +218,57 @@ class DiscretePolicy:
             raise ValueError(f"arm must be in [0, {self.n_arms}), got {arm}")
         if not math.isfinite(reward):
             raise ValueError(f"reward must be a finite number, got {reward}")
+
+
+def check_hyperparameters(policy: DiscretePolicy) -> None:
+    """``ValueError`` naming the first hyperparameter (constructor argument) whose value is not
+    of its annotated type: an integer (not a float or a bool), a finite number, a bool, one of a
+    ``Literal``'s values, or ``None`` where the annotation allows it. Ranges are each
+    algorithm's own checks."""
+    hints = typing.get_type_hints(type(policy))
+    for f in dataclasses.fields(policy):
+        if f.init:
+            check_hyperparameter(f.name, getattr(policy, f.name), hints[f.name])
+
+
+def check_hyperparameter(name: str, value: object, annotation: object) -> None:
+    union = typing.get_origin(annotation) in (typing.Union, types.UnionType)
+    options = typing.get_args(annotation) if union else (annotation,)
+    if any(accepts(option, value) for option in options):
+        return
+    wanted = " or ".join(describe(option) for option in options)
+    raise ValueError(f"{name} must be {wanted}, got {value!r}")
+
+
+def accepts(annotation: object, value: object) -> bool:
+    if annotation is type(None):
+        return value is None
+    if annotation is bool:
+        return isinstance(value, bool | np.bool_)
+    if annotation is int:
+        return isinstance(value, int | np.integer) and not isinstance(value, bool)
+    if annotation is float:
+        number = isinstance(value, int | float | np.integer | np.floating)
+        return number and not isinstance(value, bool) and math.isfinite(value)  # type: ignore[arg-type]
+    if annotation is str:
+        return isinstance(value, str)
+    if typing.get_origin(annotation) is Literal:
+        return value in typing.get_args(annotation)
+    return True  # another type: the algorithm checks it
+
+
+def describe(annotation: object) -> str:
+    names: dict[object, str] = {
+        type(None): "null",
+        bool: "true or false",
+        int: "an integer",
+        float: "a finite number",
+    }
+    if annotation in names:
+        return names[annotation]
+    if typing.get_origin(annotation) is Literal:
+        return "one of " + ", ".join(repr(v) for v in typing.get_args(annotation))
+    return getattr(annotation, "__name__", str(annotation))
 
 
 def eligible_mask(eligible: ArrayLike, n_arms: int) -> BoolArray:

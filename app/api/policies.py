@@ -50,6 +50,14 @@ def policy_out(config: PolicyConfig, version: int) -> PolicyOut:
 
 def checked_config(body: PolicyCreate, settings: Settings) -> PolicyConfig:
     """The configuration of ``body``, or a 422 naming the field that is wrong."""
+    if body.name == settings.personalizer_policy:
+        raise ProblemError(
+            409,
+            "Policy name reserved",
+            f"{body.name!r} is the policy of the Personalizer routes (SDM_PERSONALIZER_POLICY), "
+            "which create it themselves; choose another name",
+            "name",
+        )
     if len(body.arms) > settings.max_arms:
         raise bad_input(f"{len(body.arms)} arms; at most {settings.max_arms} are allowed", "arms")
     if len(set(body.arms)) < len(body.arms):
@@ -68,6 +76,14 @@ def checked_config(body: PolicyCreate, settings: Settings) -> PolicyConfig:
     if body.n_states is not None and body.n_states > settings.max_states:
         raise bad_input(
             f"n_states {body.n_states} exceeds the limit of {settings.max_states}", "n_states"
+        )
+    numbers = model_numbers(body)
+    if numbers > settings.max_model_numbers:
+        raise bad_input(
+            f"the model would hold {numbers:,} numbers, more than the limit of "
+            f"{settings.max_model_numbers:,} (SDM_MAX_MODEL_NUMBERS): fewer arms, a smaller "
+            "context_dim or fewer states",
+            "context_dim" if body.context_dim is not None else "n_states",
         )
     for reserved in ("n_arms", "context_dim", "n_states", "exploration"):
         if reserved in body.params:
@@ -98,6 +114,15 @@ def checked_config(body: PolicyCreate, settings: Settings) -> PolicyConfig:
     return config
 
 
+def model_numbers(body: PolicyCreate) -> int:
+    """How many numbers the policy's model holds in Redis (its largest arrays)."""
+    K = len(body.arms)
+    if body.algorithm == "linucb" and body.context_dim is not None:
+        models = 1 if body.params.get("shared_model") is True else K
+        return models * body.context_dim**2
+    return K * (body.n_states or 1)
+
+
 async def existing_config(store: RedisStore, name: str) -> PolicyConfig:
     config = await store.get_config(name)
     if config is None:
@@ -121,12 +146,7 @@ async def create_policy(body: PolicyCreate, store: StoreDep, settings: SettingsD
 
 @router.get("", dependencies=[ClientKey], responses=problems(401, 503), summary="List policies")
 async def list_policies(store: StoreDep) -> list[PolicyOut]:
-    out = []
-    for config in await store.list_configs():
-        version = await store.model_version(config.name)
-        if version is not None:
-            out.append(policy_out(config, version[0]))
-    return out
+    return [policy_out(config, version) for config, version in await store.list_policies()]
 
 
 @router.get(

@@ -155,10 +155,18 @@ class PersonalizerLoop:
     async def policy(self) -> CachedPolicy:
         """The loop's policy, created with the default settings if there is none yet."""
         try:
-            return await self.engine.cached_policy(self.name)
+            cached = await self.engine.cached_policy(self.name)
         except PolicyNotFoundError:
             await self.store.create_policy(loop_config(self.settings, DEFAULT_CONFIGURATION))
-            return await self.engine.cached_policy(self.name)  # ours, or a racing process's
+            cached = await self.engine.cached_policy(self.name)  # ours, or a racing process's
+        if cached.config.personalizer is None:  # a v1 policy took the name before it was reserved
+            raise ProblemError(
+                409,
+                "Policy name taken",
+                f"the policy {self.name!r} was created by POST /v1/policies, not by these "
+                "routes; delete it, or point SDM_PERSONALIZER_POLICY at another name",
+            )
+        return cached
 
     # -- configuration ---------------------------------------------------------------------
 
@@ -216,7 +224,9 @@ class PersonalizerLoop:
         check_slots(slots, actions)
         rows = [contexts(cached.config, context, actions, slot) for slot in slots]
         event_id = event_id or uuid.uuid4().hex
-        await self.store.remember_slots(cached.config, event_id, [slot.id for slot in slots])
+        await self.store.remember_slots(
+            cached.config, cached.epoch, event_id, [slot.id for slot in slots]
+        )
         taken: set[str] = set()
         chosen: list[tuple[str, str | None]] = []
         for slot, x in zip(slots, rows, strict=True):
@@ -317,8 +327,8 @@ class PersonalizerLoop:
         return await self.store.activate(self.name, event_id)
 
     async def activate_slots(self, event_id: str) -> list[ActivateStatus]:
-        await self.policy()
-        slots = await self.store.remembered_slots(self.name, event_id)
+        cached = await self.policy()
+        slots = await self.store.remembered_slots(self.name, cached.epoch, event_id)
         if slots is None:
             return ["unknown"]
         return [await self.store.activate(self.name, slot_event(event_id, s)) for s in slots]

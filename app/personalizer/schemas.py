@@ -12,6 +12,8 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 Id = Annotated[str, StringConstraints(min_length=1, max_length=256)]
+#: The most slots of a multi-slot rank or reward: each slot is a decision and a status header.
+MAX_SLOTS = 50
 #: Event and slot ids go in URL paths and name a slot's event ``<eventId>/<slotId>``: no "/".
 PathId = Annotated[str, StringConstraints(min_length=1, max_length=256, pattern=r"^[^/]+$")]
 #: Personalizer's feature lists: JSON objects, nested objects being namespaces.
@@ -80,7 +82,7 @@ class SlotRequest(Body):
 class MultiSlotRankRequest(Body):
     context_features: Features | None = Field(None, alias="contextFeatures")
     actions: list[RankableAction] = Field(min_length=1)
-    slots: list[SlotRequest] = Field(min_length=1)
+    slots: list[SlotRequest] = Field(min_length=1, max_length=MAX_SLOTS)
     event_id: PathId | None = Field(None, alias="eventId")
     defer_activation: bool = Field(False, alias="deferActivation")
 
@@ -101,7 +103,7 @@ class SlotReward(Body):
 
 
 class MultiSlotRewardRequest(Body):
-    reward: list[SlotReward] = Field(min_length=1)
+    reward: list[SlotReward] = Field(min_length=1, max_length=MAX_SLOTS)
 
 
 class ServiceConfiguration(Body):

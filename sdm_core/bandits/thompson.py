@@ -28,6 +28,10 @@ from numpy.typing import ArrayLike
 from sdm_core.bandits.counting import CountingPolicy
 from sdm_core.learner import BoolArray, FloatArray
 
+#: The most posterior draws (``n_draws x n_arms``) one distribution takes: about 40 ms on a
+#: 2-core test machine, recomputed at each decision after a reward.
+MAX_DRAWS = 250_000
+
 
 @dataclass(kw_only=True)
 class ThompsonSampling(CountingPolicy):
@@ -71,6 +75,13 @@ class ThompsonSampling(CountingPolicy):
             raise ValueError(f"likelihood must be 'bernoulli' or 'gaussian': {self.likelihood!r}")
         if self.n_draws < 1:
             raise ValueError(f"n_draws must be at least 1, got {self.n_draws}")
+        if self.n_draws * self.n_arms > MAX_DRAWS:
+            raise ValueError(
+                f"n_draws x arms must be at most {MAX_DRAWS:,} (each decision after a reward "
+                f"draws that many posterior samples), got {self.n_draws * self.n_arms:,}"
+            )
+        if self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed}")
         if min(self.alpha0, self.beta0, self.sigma0, self.sigma) <= 0.0:
             raise ValueError("alpha0, beta0, sigma0 and sigma must be positive")
 
