@@ -4,14 +4,12 @@ Each API process keeps the ``sdm_core`` policy of every policy it serves, rebuil
 when the model version there has moved on. The version is checked at most every
 ``model_refresh_seconds``, so a decision costs one Redis round trip (the atomic write of the
 event), and a process decides with a model at most that old. Rewards are applied in Redis by
-one atomic script each; default rewards by a sweeper that every process runs (the script claims
-each due event once, so several sweepers never apply one twice).
+one atomic script each; default rewards by the sweeper (:mod:`app.sweeper`).
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import hashlib
 import logging
 import time
@@ -20,16 +18,20 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-from redis.exceptions import ConnectionError as RedisConnectionError
-from redis.exceptions import TimeoutError as RedisTimeoutError
+from redis.exceptions import RedisError
 
 from app import metrics
-from app.errors import ProblemError, bad_input, storage_unavailable
+from app.errors import ProblemError, bad_input, redis_unavailable, storage_unavailable
 from app.featurize import context_vector
 from app.policy_config import PolicyConfig
 from app.schemas import DecideRequest, DecideResponse
 from app.settings import Settings
-from app.store.redis_store import PolicyNotFoundError, RedisStore, RewardStatus
+from app.store.redis_store import (
+    EntryTooLargeError,
+    PolicyNotFoundError,
+    RedisStore,
+    RewardStatus,
+)
 from sdm_core.bandits import ThompsonSampling
 from sdm_core.learner import Decision, DiscretePolicy
 
@@ -151,8 +153,12 @@ class DecisionEngine:
             stored = await self.store.record_decision(
                 config, event_id, arm, learned_x, record, deferred=deferred
             )
-        except (RedisConnectionError, RedisTimeoutError):
+        except RedisError as error:
+            if not redis_unavailable(error):
+                raise
             raise storage_unavailable(event_id) from None
+        except EntryTooLargeError as error:
+            raise ProblemError(413, "Context too large", str(error), "context") from None
         if stored is not None:  # this event id was decided before: the same answer
             return stored
         metrics.DECISIONS.labels(policy=config.name, arm=config.arms[arm]).inc()
@@ -182,7 +188,9 @@ class DecisionEngine:
             stored = await self.store.record_step(
                 config, event_id, request.session_id, decision.arm, request.state, record
             )
-        except (RedisConnectionError, RedisTimeoutError):
+        except RedisError as error:
+            if not redis_unavailable(error):
+                raise
             raise storage_unavailable(event_id) from None
         if stored.outcome not in ("ok", "exists"):
             raise session_conflict(request.session_id, stored.outcome, stored.data["detail"])
@@ -207,6 +215,9 @@ class DecisionEngine:
         if next_state is not None or done:
             field = "next_state" if next_state is not None else "done"
             raise bad_input(f"{field} is for sessions of a qlearning policy", field)
+        if abs(reward) > config.reward_bound:
+            bound = config.reward_bound
+            raise bad_input(f"this policy learns rewards in [{-bound:g}, {bound:g}]", "reward")
         bernoulli = isinstance(policy, ThompsonSampling) and policy.likelihood == "bernoulli"
         if bernoulli and not 0.0 <= reward <= 1.0:
             raise bad_input("bernoulli Thompson sampling learns rewards in [0, 1]", "reward")
@@ -248,36 +259,6 @@ class DecisionEngine:
         arm_name = "" if arm is None else config.arms[arm]
         metrics.REWARDS.labels(policy=config.name, arm=arm_name, status=status).inc()
         return status
-
-    async def apply_due_defaults(self) -> int:
-        """Apply every default reward that is due, for every policy; the number applied."""
-        total = 0
-        for config in await self.store.list_configs():
-            while True:
-                applied, taken = await self.store.apply_default_rewards(
-                    config, self.settings.sweep_batch
-                )
-                total += applied
-                if applied:
-                    metrics.DEFAULTED.labels(policy=config.name).inc(applied)
-                if taken < self.settings.sweep_batch:
-                    break
-        return total
-
-    async def run_sweeper(self, stop: asyncio.Event) -> None:
-        """Apply due default rewards every ``sweep_interval_seconds`` until ``stop`` is set.
-
-        A flag, not task cancellation, ends the loop: on Python 3.11 ``asyncio.wait_for`` inside
-        redis-py can swallow a cancellation that lands as a command completes.
-        """
-        while not stop.is_set():
-            try:
-                await self.apply_due_defaults()
-            except Exception:  # Redis down or a transient fault: try again next interval
-                log.warning("default-reward sweep failed; retrying", exc_info=True)
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(self.settings.sweep_interval_seconds):
-                    await stop.wait()
 
 
 def decision_record(

@@ -109,7 +109,7 @@ async def check_update_paths(config: PolicyConfig, url: str) -> None:
     key = f"sdm:{{{config.name}}}:pending"
     pending = [raw(p) for p in await store.client.zrange(key, 0, -1)]
     await store.client.zadd(key, {p: int(p[1:]) for p in pending})
-    applied, _ = await store.apply_default_rewards(config, batch=1000)
+    applied, _, _ = await store.apply_default_rewards(config, batch=1000)
     assert applied == 50
     for i, (x, arm, reward) in enumerate(shared_vectors(config)):
         if i % 4 == 3 or config.reward_aggregation == "sum":
@@ -189,7 +189,7 @@ async def check_session_steps(config: PolicyConfig, url: str) -> None:
     key = f"sdm:{{{config.name}}}:pending"
     pending = [raw(p) for p in await store.client.zrange(key, 0, -1)]
     await store.client.zadd(key, {p: int(p[1:]) for p in pending})  # due now, in step order
-    applied, _ = await store.apply_default_rewards(config, batch=1000)
+    applied, _, _ = await store.apply_default_rewards(config, batch=1000)
     assert applied == len(abandoned) == 15
     for state, arm in abandoned:
         reference.update(state, arm, config.default_reward)  # a terminal step

@@ -63,6 +63,12 @@ from app.policy_config import PolicyConfig, state_arrays
 
 LUA_DIR = Path(__file__).parent / "lua"
 POLICY_INDEX = "sdm:policies"
+#: Moves whenever a policy is created, deleted or changes settings: the sweeper's cue to re-read.
+POLICY_REVISION = "sdm:policies:revision"
+SWEEPER_LOCK = "sdm:sweeper"
+#: Policies the sweeper should visit at its next round: an activated deferred decision keeps the
+#: deadline it was ranked with, which can come before the sweeper's next planned visit.
+SWEEP_SOON = "sdm:sweeper:soon"
 RewardStatus = Literal["accepted", "duplicate", "late", "inactive"]
 ActivateStatus = Literal["activated", "active", "late", "unknown"]
 
@@ -134,6 +140,10 @@ class PolicyKeys:
         self.model = f"{self.prefix}:model"
         self.counters = f"{self.prefix}:counters"
         self.pending = f"{self.prefix}:pending"
+        #: What each pending decision needs to be learned, and the summed rewards of those
+        #: with reward aggregation ``sum``, until it is learned (see ``lua/common.lua``).
+        self.pending_data = f"{self.prefix}:pending:data"
+        self.pending_sums = f"{self.prefix}:pending:sums"
         self.log = f"{self.prefix}:log"
         self.event_prefix = f"{self.prefix}:ev:"
 
@@ -142,6 +152,9 @@ class PolicyKeys:
 
     def session(self, session_id: str) -> str:
         return f"{self.prefix}:session:{session_id}"
+
+    def slots(self, epoch: str, event_id: str) -> str:
+        return f"{self.prefix}:slots:{epoch}:{event_id}"
 
 
 @dataclass(frozen=True)
@@ -169,6 +182,16 @@ class PolicyNotFoundError(LookupError):
     """No policy of that name."""
 
 
+class EntryTooLargeError(ValueError):
+    """A decision whose log entry would exceed the store's limit (nothing was written)."""
+
+    def __init__(self, size: int, limit: int) -> None:
+        super().__init__(
+            f"the decision's log entry would take {size} bytes, more than the limit of {limit} "
+            "(SDM_MAX_LOG_ENTRY_BYTES): send a smaller context"
+        )
+
+
 class FailFastCluster(RedisCluster):
     """A Redis Cluster client whose outage errors are those of a single Redis.
 
@@ -188,10 +211,15 @@ class RedisStore:
     """The small interface through which the service reads and changes its state."""
 
     def __init__(
-        self, client: Redis | RedisCluster, log_cap: int, retention_seconds: float
+        self,
+        client: Redis | RedisCluster,
+        log_cap: int,
+        retention_seconds: float,
+        max_entry_bytes: int = 65_536,
     ) -> None:
         self.client = client
         self.log_cap = log_cap
+        self.max_entry_bytes = max_entry_bytes
         self.retention_ms = int(retention_seconds * 1000)
         self._create = client.register_script(load_script("create"))
         self._reset = client.register_script(load_script("reset"))
@@ -202,6 +230,7 @@ class RedisStore:
         self._update = client.register_script(load_script("update"))
         self._step_decide = client.register_script(load_script("step_decide"))
         self._step_reward = client.register_script(load_script("step_reward"))
+        self._sweeper_lock = client.register_script(load_script("sweeper_lock"))
 
     @classmethod
     def from_url(
@@ -213,6 +242,7 @@ class RedisStore:
         retention_seconds: float,
         cluster: bool = False,
         max_connections: int = 256,
+        max_entry_bytes: int = 65_536,
     ) -> RedisStore:
         """A store on ``url`` that fails fast (no retries) so the API can answer 503 at once.
 
@@ -239,7 +269,7 @@ class RedisStore:
                 url, max_connections=max_connections, timeout=10 * timeout, **fail_fast
             )
             client = Redis(connection_pool=pool)
-        return cls(client, log_cap, retention_seconds)
+        return cls(client, log_cap, retention_seconds, max_entry_bytes)
 
     async def close(self) -> None:
         await self.client.aclose()
@@ -250,16 +280,30 @@ class RedisStore:
             return bool(await self.client.ping(target_nodes=RedisCluster.PRIMARIES))
         return bool(await self.client.ping())
 
+    async def out_of_memory(self) -> bool:
+        """Whether Redis (any primary of a cluster) has reached its ``maxmemory``: it then
+        refuses every write."""
+        if isinstance(self.client, RedisCluster):
+            replies = await self.client.info("memory", target_nodes=RedisCluster.PRIMARIES)
+            infos = list(replies.values()) if "used_memory" not in replies else [replies]
+        else:
+            infos = [await self.client.info("memory")]
+        return any(
+            0 < int(info.get("maxmemory", 0)) <= int(info.get("used_memory", 0)) for info in infos
+        )
+
     # -- policies ------------------------------------------------------------------------------
 
     async def create_policy(self, config: PolicyConfig) -> bool:
         """Store a new policy with its initial model; ``False`` if the name is taken."""
         keys = PolicyKeys(config.name)
+        document, fields = config.to_json(), initial_fields(config)  # may fail: before any write
         await self.client.sadd(POLICY_INDEX, config.name)  # first, so no policy is unindexed
         created = await self._create(
             keys=[keys.config, keys.model, keys.counters],
-            args=[config.to_json(), uuid.uuid4().hex, *initial_fields(config)],
+            args=[document, uuid.uuid4().hex, *fields],
         )
+        await self.client.incr(POLICY_REVISION)
         return bool(created)
 
     async def update_config(self, config: PolicyConfig) -> None:
@@ -268,29 +312,67 @@ class RedisStore:
         keys = PolicyKeys(config.name)
         if not await self._update(keys=[keys.config, keys.model], args=[config.to_json()]):
             raise PolicyNotFoundError(config.name)
+        await self.client.incr(POLICY_REVISION)
 
     async def get_config(self, name: str) -> PolicyConfig | None:
         text = await self.client.get(PolicyKeys(name).config)
         return None if text is None else PolicyConfig.from_json(text)
 
-    async def list_configs(self) -> list[PolicyConfig]:
+    async def list_policies(self) -> list[tuple[PolicyConfig, int]]:
+        """Every policy with its model version, by name, in two round trips."""
         names = sorted(text(n) for n in await self.client.smembers(POLICY_INDEX))
-        configs = [await self.get_config(name) for name in names]
-        return [config for config in configs if config is not None]
+        pipe = self.client.pipeline(transaction=False)
+        for name in names:
+            keys = PolicyKeys(name)
+            pipe.get(keys.config)
+            pipe.hget(keys.model, "version")
+        replies = await pipe.execute()
+        return [
+            (PolicyConfig.from_json(config), int(version))
+            for config, version in zip(replies[::2], replies[1::2], strict=True)
+            if config is not None and version is not None  # indexed, not (or no more) created
+        ]
+
+    async def policies_revision(self) -> int:
+        return int(await self.client.get(POLICY_REVISION) or 0)
+
+    async def take_sweep_soon(self) -> list[str]:
+        """The policies to visit at once (and off the list)."""
+        names = await self.client.spop(SWEEP_SOON, 10_000)
+        return [text(name) for name in names or []]
+
+    async def hold_sweeper_lock(self, token: str, seconds: float) -> bool:
+        """Whether this process (``token``) holds the sweeper lock for the next ``seconds``."""
+        held = await self._sweeper_lock(keys=[SWEEPER_LOCK], args=[token, int(seconds * 1000)])
+        return bool(held)
 
     async def delete_policy(self, name: str) -> bool:
         keys = PolicyKeys(name)
         deleted = await self.client.delete(
-            keys.config, keys.model, keys.counters, keys.pending, keys.log
+            keys.config,
+            keys.model,
+            keys.counters,
+            keys.pending,
+            keys.log,
+            keys.pending_data,
+            keys.pending_sums,
         )
         await self.client.srem(POLICY_INDEX, name)
+        await self.client.incr(POLICY_REVISION)
         return bool(deleted)
 
     async def reset_policy(self, config: PolicyConfig) -> int:
         """Back to the initial model; returns the new version."""
         keys = PolicyKeys(config.name)
         version = await self._reset(
-            keys=[keys.model, keys.pending, keys.counters, keys.log],
+            keys=[
+                keys.model,
+                keys.pending,
+                keys.counters,
+                keys.log,
+                keys.pending_data,
+                keys.pending_sums,
+            ],
             args=[uuid.uuid4().hex, self.log_cap, *initial_fields(config)],
         )
         if int(version) < 0:
@@ -355,21 +437,34 @@ class RedisStore:
         deferred: bool = False,
     ) -> dict[str, Any] | None:
         """Store the event, its deadline and its log entry in one atomic step; a ``deferred``
-        event awaits no reward until :meth:`activate`.
+        event awaits no reward until :meth:`activate`. The log keeps the whole ``decision``; the
+        event keeps it without its ``context`` (what a repeated decide answers).
 
         Returns ``None`` for a new event, or the decision already stored under ``event_id``.
         """
         keys = PolicyKeys(config.name)
         wait_ms = int(config.reward_wait_seconds * 1000)
+        answer = {key: value for key, value in decision.items() if key != "context"}
+        entry = json.dumps(decision, allow_nan=False)
+        if len(entry) > self.max_entry_bytes:
+            raise EntryTooLargeError(len(entry), self.max_entry_bytes)
         result = await self._decide(
-            keys=[keys.model, keys.event(event_id), keys.pending, keys.log, keys.counters],
+            keys=[
+                keys.model,
+                keys.event(event_id),
+                keys.pending,
+                keys.log,
+                keys.counters,
+                keys.pending_data,
+            ],
             args=[
                 event_id,
                 arm,
                 b"" if x is None else pack(x),
                 wait_ms,
                 wait_ms + self.retention_ms,
-                json.dumps(decision, allow_nan=False),
+                json.dumps(answer, allow_nan=False),
+                entry,
                 self.log_cap,
                 "1" if deferred else "0",
                 config.reward_aggregation,
@@ -394,7 +489,15 @@ class RedisStore:
         """
         keys = PolicyKeys(name)
         result = await self._reward(
-            keys=[keys.model, keys.event(event_id), keys.pending, keys.log, keys.counters],
+            keys=[
+                keys.model,
+                keys.event(event_id),
+                keys.pending,
+                keys.log,
+                keys.counters,
+                keys.pending_data,
+                keys.pending_sums,
+            ],
             args=[event_id, json_number(reward), self.log_cap, json.dumps(event_id)],
         )
         status: RewardStatus | Literal["unknown", "missing"] = text(result[0])  # type: ignore[assignment]
@@ -409,25 +512,34 @@ class RedisStore:
         keys = PolicyKeys(name)
         status = text(
             await self._activate(
-                keys=[keys.model, keys.event(event_id), keys.pending, keys.counters],
+                keys=[
+                    keys.model,
+                    keys.event(event_id),
+                    keys.pending,
+                    keys.counters,
+                    keys.pending_data,
+                ],
                 args=[event_id],
             )
         )
         if status == "missing":
             raise PolicyNotFoundError(name)
+        if status == "activated":
+            await self.client.sadd(SWEEP_SOON, name)
         return status  # type: ignore[return-value]
 
     async def remember_slots(
-        self, config: PolicyConfig, event_id: str, slot_ids: list[str]
+        self, config: PolicyConfig, epoch: str, event_id: str, slot_ids: list[str]
     ) -> None:
         """Keep the slot ids of a multi-slot rank as long as its events live (the first rank's,
-        if the eventId comes again)."""
+        if the eventId comes again), for the policy's current ``epoch`` only: a reset or a new
+        policy of the same name never sees them."""
         ttl_ms = int(config.reward_wait_seconds * 1000) + self.retention_ms
-        key = f"{PolicyKeys(config.name).prefix}:slots:{event_id}"
+        key = PolicyKeys(config.name).slots(epoch, event_id)
         await self.client.set(key, json.dumps(slot_ids), px=ttl_ms, nx=True)
 
-    async def remembered_slots(self, name: str, event_id: str) -> list[str] | None:
-        slots = await self.client.get(f"{PolicyKeys(name).prefix}:slots:{event_id}")
+    async def remembered_slots(self, name: str, epoch: str, event_id: str) -> list[str] | None:
+        slots = await self.client.get(PolicyKeys(name).slots(epoch, event_id))
         return None if slots is None else list(json.loads(slots))
 
     async def record_step(
@@ -451,6 +563,7 @@ class RedisStore:
                 keys.log,
                 keys.counters,
                 keys.session(session_id),
+                keys.pending_data,
             ],
             args=[
                 event_id,
@@ -480,7 +593,14 @@ class RedisStore:
         """
         keys = PolicyKeys(name)
         result = await self._step_reward(
-            keys=[keys.model, keys.event(event_id), keys.pending, keys.log, keys.counters],
+            keys=[
+                keys.model,
+                keys.event(event_id),
+                keys.pending,
+                keys.log,
+                keys.counters,
+                keys.pending_data,
+            ],
             args=[
                 event_id,
                 json_number(reward),
@@ -507,18 +627,28 @@ class RedisStore:
             return None
         return {text(key): text(value) for key, value in fields.items()}
 
-    async def apply_default_rewards(self, config: PolicyConfig, batch: int) -> tuple[int, int]:
+    async def apply_default_rewards(
+        self, config: PolicyConfig, batch: int
+    ) -> tuple[int, int, float | None]:
         """Learn the default reward for up to ``batch`` decisions past their reward wait.
 
-        Returns (defaults applied, events taken off the pending set); fewer taken than ``batch``
+        Returns (defaults applied, events taken off the pending set, seconds until the next
+        pending decision is due or ``None`` if none is pending); fewer taken than ``batch``
         means none is left due.
         """
         keys = PolicyKeys(config.name)
-        applied, taken = await self._expire(
-            keys=[keys.model, keys.pending, keys.log, keys.counters],
+        applied, taken, next_ms = await self._expire(
+            keys=[
+                keys.model,
+                keys.pending,
+                keys.log,
+                keys.counters,
+                keys.pending_data,
+                keys.pending_sums,
+            ],
             args=[keys.event_prefix, json_number(config.default_reward), self.log_cap, batch],
         )
-        return int(applied), int(taken)
+        return int(applied), int(taken), None if next_ms < 0 else next_ms / 1000
 
     # -- reading back --------------------------------------------------------------------------
 
@@ -530,15 +660,41 @@ class RedisStore:
         return int(await self.client.zcard(PolicyKeys(name).pending))
 
     async def log_entries(
-        self, name: str, chunk: int = 1000
-    ) -> AsyncIterator[tuple[str, dict[str, Any]]]:
-        """The log, oldest first, as ``(type, data)``, read ``chunk`` entries at a time."""
-        key, start = PolicyKeys(name).log, "-"
+        self, name: str, start: str = "-", chunk: int = 1000
+    ) -> AsyncIterator[tuple[str, str, dict[str, Any]]]:
+        """The log from stream id ``start`` on, oldest first, as ``(entry id, type, data)``,
+        read ``chunk`` entries at a time."""
+        key = PolicyKeys(name).log
         while True:
             entries = await self.client.xrange(key, min=start, max="+", count=chunk) or []
-            for _, fields in entries:
+            for entry_id, fields in entries:
                 assert fields is not None
-                yield text(fields[b"type"]), json.loads(fields[b"data"])
+                yield text(entry_id), text(fields[b"type"]), json.loads(fields[b"data"])
             if len(entries) < chunk:
                 return
             start = "(" + text(entries[-1][0])
+
+    async def events(
+        self, name: str, event_ids: list[str], fields: tuple[str, ...]
+    ) -> list[dict[str, str]]:
+        """The ``fields`` of each event still kept (an empty dict for one gone), in one round
+        trip."""
+        keys = PolicyKeys(name)
+        pipe = self.client.pipeline(transaction=False)
+        for event_id in event_ids:
+            pipe.hmget(keys.event(event_id), list(fields))
+        replies = await pipe.execute()
+        return [
+            {field: text(value) for field, value in zip(fields, values, strict=True) if value}
+            for values in replies
+        ]
+
+    async def awaits_outcome(self, name: str, event_id: str) -> bool:
+        """Whether the decision ``event_id`` has no outcome in the log yet: it awaits its reward
+        or its default, or it is a deferred decision not activated."""
+        keys = PolicyKeys(name)
+        pipe = self.client.pipeline(transaction=False)
+        pipe.zscore(keys.pending, event_id)
+        pipe.hget(keys.event(event_id), "state")
+        pending, state = await pipe.execute()
+        return pending is not None or state == b"inactive"

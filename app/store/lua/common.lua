@@ -126,6 +126,33 @@ local function learn_step(model_key, state, arm, reward, next_state)
   return redis.call('HINCRBY', model_key, 'version', 1)
 end
 
+-- What a pending decision needs to be learned, kept in the policy's pending data hash until it is
+-- (so its default reward is learned even if its event key has expired): '<arm>|<state>|<session
+-- key>|<packed x>', state and session key empty for a bandit, x empty but for LinUCB.
+local function pending_value(arm, state, session, x)
+  return arm .. '|' .. (state or '') .. '|' .. (session or '') .. '|' .. (x or '')
+end
+
+-- A pending decision's arm, state, session key, packed x and the sum of its rewards (aggregation
+-- 'sum'), or nil if it is not pending. A decision recorded before the pending data existed keeps
+-- all of it on its event key (while that lives).
+local function pending_entry(data_key, sums_key, event_key, event_id, epoch)
+  local value = redis.call('HGET', data_key, event_id)
+  local sum = redis.call('HGET', sums_key, event_id)
+  if value then
+    local a = string.find(value, '|', 1, true)
+    local b = string.find(value, '|', a + 1, true)
+    local c = string.find(value, '|', b + 1, true)
+    return tonumber(string.sub(value, 1, a - 1)), tonumber(string.sub(value, a + 1, b - 1)),
+      string.sub(value, b + 1, c - 1), string.sub(value, c + 1), sum
+  end
+  local event = redis.call('HMGET', event_key, 'state', 'epoch', 'arm', 's', 'session', 'x', 'sum')
+  if event[1] == 'pending' and event[2] == epoch then
+    return tonumber(event[3]), tonumber(event[4]), event[5], event[6], event[7] or nil
+  end
+  return nil
+end
+
 -- transition: '' for a bandit, else a session step's ',"next_state":<s>' or ',"done":true'.
 local function log_outcome(log_key, maxlen, event_id_json, reward_json, status, now, transition)
   redis.call('XADD', log_key, 'MAXLEN', '~', maxlen, '*', 'type', 'reward', 'data',
