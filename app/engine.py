@@ -32,7 +32,6 @@ from app.store.redis_store import (
     RedisStore,
     RewardStatus,
 )
-from sdm_core.bandits import ThompsonSampling
 from sdm_core.learner import Decision, DiscretePolicy
 
 log = logging.getLogger("sdm.engine")
@@ -123,7 +122,7 @@ class DecisionEngine:
     async def decide(self, name: str, request: DecideRequest) -> DecideResponse:
         cached = await self.cached_policy(name)
         config = cached.config
-        if config.kind == "qlearning":
+        if config.observes == "state":
             return await self.decide_step(cached, request)
         if request.session_id is not None or request.state is not None:
             field = "session_id" if request.session_id is not None else "state"
@@ -134,7 +133,7 @@ class DecisionEngine:
         decision = cached.policy.select(x, EventDraw(event_id), eligible)
         record = decision_record(cached, event_id, decision, request, context=request.context)
         learned_x = None
-        if config.kind == "linucb" and x is not None:
+        if config.observes == "context" and x is not None:
             learned_x = x[decision.arm] if x.ndim == 2 else x
         return decide_response(await self.record(config, decision.arm, learned_x, record))
 
@@ -210,7 +209,7 @@ class DecisionEngine:
         changes; the v1 route answers 404 for it, the Personalizer routes 204)."""
         cached = await self.cached_policy(name)
         config, policy = cached.config, cached.policy
-        if config.kind == "qlearning":
+        if config.observes == "state":
             return await self.reward_step(config, event_id, reward, next_state, done)
         if next_state is not None or done:
             field = "next_state" if next_state is not None else "done"
@@ -218,9 +217,9 @@ class DecisionEngine:
         if abs(reward) > config.reward_bound:
             bound = config.reward_bound
             raise bad_input(f"this policy learns rewards in [{-bound:g}, {bound:g}]", "reward")
-        bernoulli = isinstance(policy, ThompsonSampling) and policy.likelihood == "bernoulli"
-        if bernoulli and not 0.0 <= reward <= 1.0:
-            raise bad_input("bernoulli Thompson sampling learns rewards in [0, 1]", "reward")
+        low, high = policy.reward_range()
+        if not low <= reward <= high:
+            raise bad_input(f"this policy learns rewards in [{low:g}, {high:g}]", "reward")
         status, arm = await self.store.record_reward(config.name, event_id, reward)
         arm_name = "" if arm is None else config.arms[arm]
         metrics.REWARDS.labels(policy=name, arm=arm_name, status=status).inc()

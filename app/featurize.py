@@ -26,7 +26,7 @@ def context_vector(
         return None
     if context is None:
         raise bad_input(f"this policy needs a context of dimension {dim}", "context")
-    per_arm = [(config.n_arms, dim)] if config.kind == "linucb" else []
+    per_arm = [(config.n_arms, dim)]  # x_{t,k}: one row per arm
     if config.shared_model and isinstance(context, Mapping):
         raise bad_input(
             f"this policy's model is shared by its arms: it needs one context row per arm, "

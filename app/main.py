@@ -69,6 +69,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             max_connections=settings.redis_max_connections,
             max_entry_bytes=settings.max_log_entry_bytes,
         )
+        await store.migrate_models()
         engine = DecisionEngine(store, settings)
         app.state.store, app.state.engine = store, engine
         app.state.personalizer = PersonalizerLoop(engine, settings)

@@ -1,10 +1,11 @@
 """A policy as the service stores it: its configuration, and how it maps onto ``sdm_core``.
 
 The service keeps no algorithm of its own. A policy's configuration names an ``sdm_core``
-policy and its hyperparameters; the learned state in Redis is that policy's state: a bandit's
-additive sufficient statistics (per-arm counts and reward sums; LinUCB's ``A_k`` and ``b_k`` too)
-or Q-learning's table ``Q`` and visit counts, which rebuild the very ``sdm_core`` object that
-decides.
+policy and its hyperparameters; the learned state in Redis is that policy's state arrays, under
+their names (:meth:`sdm_core.learner.DiscretePolicy.state_arrays`: a bandit's per-arm ``n`` and
+``reward_sum``, LinUCB's ``A`` and ``b`` too, Q-learning's ``Q`` and ``visits``), which rebuild
+the very ``sdm_core`` object that decides. What the configuration needs of the algorithm it reads
+from the algorithm's declarations (what it observes, its update rule), never from its name.
 """
 
 from __future__ import annotations
@@ -15,8 +16,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from sdm_core.learner import DiscretePolicy
-from sdm_core.policies import make_policy
+from sdm_core.learner import DiscretePolicy, Observes
+from sdm_core.policies import algorithm_class, make_policy
 
 #: How a reward changes the learned state: counts and sums only, LinUCB's A_k and b_k too, or a
 #: Q-learning step on the table of a session's states.
@@ -48,10 +49,20 @@ class PolicyConfig:
     personalizer: dict[str, Any] | None = None
 
     @property
+    def policy_class(self) -> type[DiscretePolicy]:
+        return algorithm_class(self.algorithm)
+
+    @property
     def kind(self) -> Kind:
-        if self.algorithm in ("linucb", "qlearning"):
-            return self.algorithm  # type: ignore[return-value]
-        return "counts"
+        """How a reward changes the stored state (the algorithm's ``update_rule``)."""
+        rule = self.policy_class.update_rule
+        if rule not in ("counts", "linucb", "qlearning"):
+            raise ValueError(f"{self.algorithm} cannot be served: it has no update the store runs")
+        return rule  # type: ignore[return-value]
+
+    @property
+    def observes(self) -> Observes:
+        return self.policy_class.observes
 
     @property
     def shared_model(self) -> bool:
@@ -69,32 +80,22 @@ class PolicyConfig:
 
     def new_policy(self) -> DiscretePolicy:
         """A fresh ``sdm_core`` policy; raises ``ValueError`` for bad hyperparameters."""
-        extra: dict[str, Any] = {}
-        if self.algorithm == "linucb":
+        sizes: dict[str, Any] = {"n_arms": self.n_arms}
+        if self.observes == "context":
             if self.context_dim is None:
-                raise ValueError("linucb needs context_dim")
-            extra["context_dim"] = self.context_dim
-        if self.algorithm == "qlearning":
+                raise ValueError(f"{self.algorithm} needs context_dim")
+            sizes["context_dim"] = self.context_dim
+        if self.observes == "state":
             if self.n_states is None:
-                raise ValueError("qlearning needs n_states")
-            extra["n_states"] = self.n_states
-        return make_policy(
-            self.algorithm,
-            n_arms=self.n_arms,
-            exploration=self.exploration,
-            **extra,
-            **self.params,
-        )
+                raise ValueError(f"{self.algorithm} needs n_states")
+            sizes["n_states"] = self.n_states
+        return make_policy(self.algorithm, exploration=self.exploration, **sizes, **self.params)
 
     def policy_from_arrays(self, arrays: dict[str, np.ndarray]) -> DiscretePolicy:
-        """The ``sdm_core`` policy whose learned state is ``arrays`` (see :func:`state_arrays`)."""
+        """The ``sdm_core`` policy whose learned state is ``arrays`` (its state arrays, under
+        their names, and maybe others the store keeps)."""
         policy = self.new_policy()
-        if self.kind == "linucb":
-            policy.load_state({"A": arrays["A"], "b": arrays["b"]})
-        elif self.kind == "qlearning":
-            policy.load_state({"Q": arrays["Q"], "visits": arrays["visits"]})
-        else:
-            policy.load_state({"n": arrays["n"], "reward_sum": arrays["s"]})
+        policy.load_state({name: arrays[name] for name in policy.state_arrays()})
         return policy
 
     def to_json(self) -> str:
@@ -105,12 +106,3 @@ class PolicyConfig:
         data = json.loads(text)
         data["arms"] = tuple(data["arms"])
         return cls(**data)
-
-
-def state_arrays(policy: DiscretePolicy) -> dict[str, np.ndarray]:
-    """The learned state of ``policy`` under the names the store uses (n, s, A, b, Q, visits)."""
-    state = policy.to_dict()["state"]
-    arrays = {key: np.asarray(value, dtype=np.float64) for key, value in state.items()}
-    if "reward_sum" in arrays:
-        arrays["s"] = arrays.pop("reward_sum")
-    return arrays

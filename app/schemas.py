@@ -4,13 +4,29 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, Strict, StringConstraints
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    Strict,
+    StringConstraints,
+    WithJsonSchema,
+)
 
 from app.policy_config import MAX_REWARD
+from sdm_core import policies
 from sdm_core.features import MAX_FEATURE_VALUE
 
 #: The most named features of a dict context.
 MAX_FEATURES = 1000
+
+
+def served_algorithm(name: str) -> str:
+    if name not in policies.names():
+        raise ValueError(f"unknown algorithm {name!r}; choose one of {', '.join(policies.names())}")
+    return name
+
 
 PolicyName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")]
 EventId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.:\-]{1,128}$")]
@@ -31,7 +47,13 @@ Context = (
 #: A reward: bounded, so that no sum of rewards overflows; a policy of the Personalizer routes
 #: takes rewards in [-1, 1] (see ``PolicyConfig.reward_bound``).
 Reward = Annotated[float, Field(ge=-MAX_REWARD, le=MAX_REWARD, allow_inf_nan=False)]
-Algorithm = Literal["etc", "ucb", "linucb", "epsilon_greedy", "thompson", "qlearning"]
+#: An algorithm the service can serve: every online algorithm of the registry (its choices in
+#: the OpenAPI document are the registry's names when the app was built).
+Algorithm = Annotated[
+    str,
+    AfterValidator(served_algorithm),
+    WithJsonSchema({"type": "string", "enum": policies.names()}),
+]
 SessionId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.:\-]{1,128}$")]
 StateId = Annotated[int, Strict(), Field(ge=0, description="A state id in [0, n_states).")]
 

@@ -92,6 +92,12 @@ class DiscretePolicy:
     algorithm: ClassVar[str]
     #: What the policy decides on (generic code reads this, never the concrete class).
     observes: ClassVar[Observes] = "nothing"
+    #: How its state changes with one reward, as the service applies it in Redis: ``counts``
+    #: (per-arm count and reward sum), ``linucb`` (also a ridge regression ``A``, ``b`` per
+    #: model) or ``qlearning`` (a table ``Q``, ``visits`` over states); ``None``: not served.
+    update_rule: ClassVar[str | None] = "counts"
+    #: The hyperparameters that update needs (the service stores them beside the state).
+    update_parameters: ClassVar[tuple[str, ...]] = ()
     #: State fields recomputed from the others after loading, never serialized.
     derived_fields: ClassVar[tuple[str, ...]] = ()
 
@@ -167,7 +173,35 @@ class DiscretePolicy:
         """Validate the context; context-free policies accept and ignore any context."""
         return None
 
+    def greedy_actions(self, observations: ArrayLike | None, n: int) -> IntArray:
+        """The action the learned estimates rank first for each of ``n`` observations (no
+        exploration, no bonus; ties to the lowest action)."""
+        raise NotImplementedError
+
+    def scores(self, obs: ArrayLike | None) -> FloatArray:
+        """The score of each action the policy ranks by (its probabilities unless it has
+        finer ones, such as LinUCB's upper confidence bounds)."""
+        return self.probabilities(obs)
+
+    def reward_range(self) -> tuple[float, float]:
+        """The rewards this policy can learn."""
+        return (-math.inf, math.inf)
+
+    @property
+    def bootstraps(self) -> bool:
+        """Whether it learns from where a step led (a next state), not the reward alone."""
+        return False
+
     # -- state as plain JSON values ------------------------------------------------------------
+
+    def state_arrays(self) -> dict[str, FloatArray]:
+        """The learned state (what :meth:`to_dict` serializes, as arrays): its layout is the
+        policy's fields, so a store keeps them under these names."""
+        return {
+            f.name: np.asarray(getattr(self, f.name), dtype=np.float64)
+            for f in dataclasses.fields(self)
+            if not f.init and f.name not in self.derived_fields
+        }
 
     def to_dict(self) -> dict[str, Any]:
         """Hyperparameters and learned state as JSON-serializable values (no pickle)."""

@@ -12,7 +12,6 @@ import pytest
 
 from sdm_core.learner import BoolArray, DiscretePolicy, FloatArray, Transition
 from sdm_core.policies import ALGORITHMS, make_policy
-from sdm_core.tabular import QLearning
 from tests.policy_cases import CASES, Case, D, K, S
 
 N_EVENTS = 400
@@ -46,10 +45,8 @@ def trained(case: Case, exploration: float, rounds: int, seed: int) -> DiscreteP
         x = None if contexts is None else contexts[t]
         arm = policy.select(x, rng, mask).arm
         reward = float(rng.random() < 0.2 + 0.15 * arm)
-        if isinstance(policy, QLearning):
-            policy.update(x, arm, reward, next_state=int(rng.integers(S)))
-        else:
-            policy.learn(Transition(x, arm, reward))
+        next_state = int(rng.integers(S)) if policy.observes == "state" else None
+        policy.learn(Transition(x, arm, reward, next_state, terminated=next_state is None))
     return policy
 
 

@@ -115,7 +115,7 @@ def test_q_learning_converges_to_q_star_on_the_chain(seed: int) -> None:
             policy.update(state, action, reward, next_state)
             state = next_state
     np.testing.assert_allclose(policy.Q, Q_STAR, atol=0.1)
-    assert policy.greedy_actions().tolist() == [STOP, GO, GO]
+    assert policy.greedy_actions(np.arange(3), 3).tolist() == [STOP, GO, GO]
 
 
 # -- the landing-page MDP: Q-learning plans, the contextual bandit stays myopic ----------------

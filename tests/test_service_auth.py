@@ -32,8 +32,9 @@ def test_scopes(keyed_service: Service) -> None:
         assert refused.status_code == 401 and refused.json()["title"] == "Unauthorized"
         assert anonymous.get("/v1/policies").status_code == 401
         assert anonymous.post("/v1/policies/home/decide", json={}).status_code == 401
-        for route in ("/healthz", "/readyz", "/metrics"):
+        for route in ("/healthz", "/readyz"):
             assert anonymous.get(route).status_code == 200
+        assert anonymous.get("/metrics").status_code == 401  # it names policies and arms
     with keyed_service.client(**{"X-API-Key": "not-a-key"}) as wrong:
         assert wrong.get("/v1/policies").status_code == 401
     with keyed_service.client(**{"X-API-Key": CLIENT}) as client:

@@ -175,12 +175,13 @@ def test_redis_busy_or_out_of_memory_answers_503_and_readyz_fails_when_full(
 @pytest.mark.parametrize(
     ("algorithm", "params"),
     [
-        ("ucb", {"delta": float("nan")}),
+        ("ucb", {"reward_scale": float("nan")}),
+        ("linucb", {"lam": float("nan")}),
         ("thompson", {"seed": -1}),
         ("thompson", {"seed": 0.5}),
         ("thompson", {"n_draws": 10.5}),
         ("thompson", {"n_draws": 10_000_000}),
-        ("epsilon_greedy", {"epsilon": "0.1"}),
+        ("etc", {"m": 2.5}),
         ("linucb", {"shared_model": 1}),
     ],
 )
@@ -198,7 +199,7 @@ def test_bad_hyperparameters_are_refused_and_nothing_is_indexed(
             headers={"content-type": "application/json"},
         )
         assert response.status_code == 422, response.text
-        assert response.json()["field"] in ("params", "params.delta"), response.json()
+        assert response.json()["field"] == "params", response.json()
         assert name not in [p["name"] for p in client.get("/v1/policies").json()]
         assert_problem(client.get(f"/v1/policies/{name}"), 404)
 

@@ -14,9 +14,9 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from app.policy_config import PolicyConfig, state_arrays
+from app.policy_config import PolicyConfig
 from app.store.embedded import EmbeddedRedis
-from app.store.redis_store import RedisStore, raw
+from app.store.redis_store import RedisStore, pack, raw
 from sdm_core.learner import Transition
 from sdm_core.tabular import QLearning
 from tests.servers import RedisServer
@@ -121,8 +121,8 @@ async def check_update_paths(config: PolicyConfig, url: str) -> None:
     model = await store.load_model(config)
     assert model is not None and model.version == 200
     np.testing.assert_array_equal(model.arrays["n"], n)
-    np.testing.assert_array_equal(model.arrays["s"], s)
-    for key, expected in state_arrays(reference).items():
+    np.testing.assert_array_equal(model.arrays["reward_sum"], s)
+    for key, expected in reference.state_arrays().items():
         np.testing.assert_array_equal(model.arrays[key], expected)  # bit for bit
     rebuilt = config.policy_from_arrays(model.arrays)
     context = next(shared_vectors(config))[0]
@@ -196,11 +196,61 @@ async def check_session_steps(config: PolicyConfig, url: str) -> None:
 
     model = await store.load_model(config)
     assert model is not None and model.version == steps
-    for key, expected in state_arrays(reference).items():
+    for key, expected in reference.state_arrays().items():
         np.testing.assert_array_equal(model.arrays[key], expected)  # bit for bit
     assert model.arrays["n"].sum() == steps
     rebuilt = config.policy_from_arrays(model.arrays)
     for state in range(n_states):
         np.testing.assert_array_equal(rebuilt.probabilities(state), reference.probabilities(state))
     await store.delete_policy(config.name)
+    await store.close()
+
+
+def test_models_written_by_the_earlier_layout_are_migrated(redis_url: str) -> None:
+    asyncio.run(check_migration(redis_url))
+
+
+async def check_migration(url: str) -> None:
+    """A model as sdm 0.1 wrote it ('s', a disjoint LinUCB's whole 'A:<k>', 'N:<s>', 'shared')
+    reads back, after the migration every process runs at start, as the same state."""
+    store = RedisStore.from_url(url, timeout=2, log_cap=100, retention_seconds=60)
+    rng = np.random.default_rng(7)
+    linucb = PolicyConfig(name="old-lin", algorithm="linucb", arms=("a", "b"), context_dim=3)
+    qlearning = PolicyConfig(name="old-q", algorithm="qlearning", arms=("a", "b"), n_states=4)
+    A, b = rng.normal(size=(2, 3, 3)), rng.normal(size=(2, 3))
+    Q, visits = rng.normal(size=(4, 2)), rng.integers(0, 5, size=(4, 2)).astype(float)
+    n, s = np.array([3.0, 4.0]), np.array([1.5, 2.5])
+    old_linucb: dict[str, str | np.ndarray] = {"kind": "linucb", "K": "2", "d": "3", "shared": "0"}
+    old_linucb |= {"A:0": A[0], "A:1": A[1], "b:0": b[0], "b:1": b[1]}
+    old_q: dict[str, str | np.ndarray] = {"kind": "qlearning", "K": "2", "d": "0", "gamma": "0.9"}
+    old_q |= {"alpha": "0.1"}
+    old_q |= {"alpha_decay": "0.0"} | {f"Q:{i}": Q[i] for i in range(4)}
+    old_q |= {f"N:{i}": visits[i] for i in range(4)}
+    old_fields = [(linucb, old_linucb), (qlearning, old_q)]
+    for config, fields in old_fields:
+        await store.delete_policy(config.name)
+        assert await store.create_policy(config)
+        key = f"sdm:{{{config.name}}}:model"
+        await store.client.delete(key)
+        values: dict[str | bytes, str | bytes | int | float] = {
+            k: pack(v) if isinstance(v, np.ndarray) else v for k, v in fields.items()
+        }
+        values |= {"n": pack(n), "s": pack(s), "version": 9, "epoch": "e0"}
+        await store.client.hset(key, mapping=values)  # type: ignore[arg-type]
+    assert await store.migrate_models() >= 2
+    assert await store.migrate_models() == 0  # idempotent
+    lin = await store.load_model(linucb)
+    q = await store.load_model(qlearning)
+    assert lin is not None and q is not None and lin.version == q.version == 9
+    np.testing.assert_array_equal(lin.arrays["A"], A)
+    np.testing.assert_array_equal(lin.arrays["b"], b)
+    np.testing.assert_array_equal(lin.arrays["reward_sum"], s)
+    np.testing.assert_array_equal(q.arrays["Q"], Q)
+    np.testing.assert_array_equal(q.arrays["visits"], visits)
+    rebuilt = linucb.policy_from_arrays(lin.arrays)
+    np.testing.assert_array_equal(rebuilt.state_arrays()["A"], A)
+    status, _ = await store.record_reward(linucb.name, "none", 1.0)
+    assert status == "unknown"
+    for config, _ in old_fields:
+        await store.delete_policy(config.name)
     await store.close()

@@ -27,7 +27,7 @@ from app.schemas import (
 from app.settings import Settings
 from app.store.redis_store import RedisStore
 from sdm_core.learner import Transition
-from sdm_core.tabular import QLearning
+from sdm_core.policies import algorithm_class
 
 router = APIRouter(prefix="/v1/policies", tags=["policies"])
 
@@ -67,12 +67,19 @@ def checked_config(body: PolicyCreate, settings: Settings) -> PolicyConfig:
             f"context_dim {body.context_dim} exceeds the limit of {settings.max_context_dim}",
             "context_dim",
         )
-    if body.algorithm == "linucb" and body.context_dim is None:
-        raise bad_input("linucb needs context_dim", "context_dim")
-    if (body.algorithm == "qlearning") != (body.n_states is not None):
-        raise bad_input("qlearning, and only qlearning, needs n_states", "n_states")
-    if body.algorithm == "qlearning" and body.context_dim is not None:
-        raise bad_input("qlearning decides on session states; leave context_dim out", "context_dim")
+    observes = algorithm_class(body.algorithm).observes
+    if observes == "context" and body.context_dim is None:
+        raise bad_input(f"{body.algorithm} needs context_dim", "context_dim")
+    if (observes == "state") != (body.n_states is not None):
+        raise bad_input(
+            f"{body.algorithm} {'needs' if observes == 'state' else 'takes no'} n_states: "
+            "only policies that decide on session states (qlearning) have one",
+            "n_states",
+        )
+    if observes == "state" and body.context_dim is not None:
+        raise bad_input(
+            f"{body.algorithm} decides on session states; leave context_dim out", "context_dim"
+        )
     if body.n_states is not None and body.n_states > settings.max_states:
         raise bad_input(
             f"n_states {body.n_states} exceeds the limit of {settings.max_states}", "n_states"
@@ -117,7 +124,7 @@ def checked_config(body: PolicyCreate, settings: Settings) -> PolicyConfig:
 def model_numbers(body: PolicyCreate) -> int:
     """How many numbers the policy's model holds in Redis (its largest arrays)."""
     K = len(body.arms)
-    if body.algorithm == "linucb" and body.context_dim is not None:
+    if algorithm_class(body.algorithm).update_rule == "linucb" and body.context_dim is not None:
         models = 1 if body.params.get("shared_model") is True else K
         return models * body.context_dim**2
     return K * (body.n_states or 1)
@@ -197,8 +204,8 @@ async def reset_policy(name: PolicyName, store: StoreDep, engine: EngineDep) -> 
 async def policy_stats(name: PolicyName, store: StoreDep) -> StatsResponse:
     config = await existing_config(store, name)
     counters = await store.counters(name)
-    if config.kind == "qlearning":
-        return await qlearning_stats(store, config, counters)
+    if config.observes == "state":
+        return await session_stats(store, config, counters)
     version, n, s = await store.arm_statistics(config)
     return StatsResponse(
         decisions=counters.get("decisions", 0),
@@ -224,30 +231,31 @@ def reward_counts(counters: dict[str, int]) -> RewardCounts:
     return RewardCounts(**{key: counters.get(key, 0) for key in RewardCounts.model_fields})
 
 
-async def qlearning_stats(
+async def session_stats(
     store: RedisStore, config: PolicyConfig, counters: dict[str, int]
 ) -> StatsResponse:
-    """The bandit statistics plus sessions, and the greedy arm and Q-values of every state
-    learned in so far."""
+    """The bandit statistics plus sessions, and the greedy arm, the action values (``Q``) and
+    the visits of every state learned in so far."""
     model = await store.load_model(config)
     if model is None:
         raise policy_not_found(config.name)
+    n_states = config.n_states or 0
     policy = config.policy_from_arrays(model.arrays)
-    assert isinstance(policy, QLearning)
-    greedy = policy.greedy_actions()
+    greedy = policy.greedy_actions(np.arange(n_states), n_states)
+    Q, visits = model.arrays["Q"], model.arrays["visits"]
     states = {
         str(state): StateStats(
             greedy=config.arms[greedy[state]],
-            q=dict(zip(config.arms, policy.Q[state].tolist(), strict=True)),
-            visits=dict(zip(config.arms, policy.visits[state].tolist(), strict=True)),
+            q=dict(zip(config.arms, Q[state].tolist(), strict=True)),
+            visits=dict(zip(config.arms, visits[state].tolist(), strict=True)),
         )
-        for state in np.flatnonzero(policy.visits.sum(axis=1))
+        for state in np.flatnonzero(visits.sum(axis=1))
     }
     return StatsResponse(
         decisions=counters.get("decisions", 0),
         pending=await store.pending_count(config.name),
         model_version=model.version,
-        arms=arm_stats(config, model.arrays["n"], model.arrays["s"], counters),
+        arms=arm_stats(config, model.arrays["n"], model.arrays["reward_sum"], counters),
         rewards=reward_counts(counters),
         sessions=SessionCounts(
             started=counters.get("sessions", 0),

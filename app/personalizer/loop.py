@@ -50,7 +50,6 @@ from app.personalizer.schemas import (
 from app.policy_config import PolicyConfig
 from app.settings import Settings
 from app.store.redis_store import ActivateStatus, PolicyNotFoundError
-from sdm_core.bandits import LinUCB
 from sdm_core.features import action_contexts
 
 #: A fresh loop's settings: Personalizer's defaults (10 minutes' wait, default reward 0, 20%
@@ -264,7 +263,6 @@ class PersonalizerLoop:
         """One decision among ``actions`` (their rows ``x``), recorded; the stored one if
         ``event_id`` was ranked before."""
         config, policy = cached.config, cached.policy
-        assert isinstance(policy, LinUCB)
         ids = [action.id for action in actions]
         m = len(ids)
         eligible = np.zeros(config.n_arms, dtype=bool)
@@ -274,7 +272,7 @@ class PersonalizerLoop:
                 "InvalidRankRequest", "every action is excluded; leave one", "excludedActions"
             )
         decision = policy.select(x, EventDraw(event_id), eligible)
-        p, scores = decision.probabilities, policy.upper_bounds(x)
+        p, scores = decision.probabilities, policy.scores(x)
         # The chosen action first, then by probability and score; excluded ones last (p = 0).
         order = sorted(
             range(m), key=lambda k: (k != decision.arm, not eligible[k], -p[k], -scores[k])

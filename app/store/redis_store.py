@@ -40,6 +40,7 @@ one clock every API process shares.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import uuid
 from collections.abc import AsyncIterator
@@ -59,7 +60,7 @@ from redis.exceptions import (
     SlotNotCoveredError,
 )
 
-from app.policy_config import PolicyConfig, state_arrays
+from app.policy_config import PolicyConfig
 
 LUA_DIR = Path(__file__).parent / "lua"
 POLICY_INDEX = "sdm:policies"
@@ -101,34 +102,64 @@ def json_number(value: float) -> str:
     return repr(float(value))
 
 
-def initial_fields(config: PolicyConfig) -> list[bytes | str]:
-    """The model hash's initial fields as name, value pairs: the statistics of a fresh sdm_core
-    policy, so the store starts where the library does."""
-    K, d = config.n_arms, config.context_dim or 0
-    zeros = pack(np.zeros(K))
-    fields: list[bytes | str] = ["kind", config.kind, "K", str(K), "d", str(d), "n", zeros]
-    fields += ["s", zeros]
-    policy = config.new_policy()
-    initial = state_arrays(policy)
-    if config.kind == "linucb":
-        fields += ["shared", "1" if config.shared_model else "0"]
-        for k in range(len(initial["A"])):
-            fields += [f"b:{k}", pack(initial["b"][k])]
-            if config.shared_model:  # by rows: a reward rewrites only the rows it changes
-                fields += [
-                    item
-                    for i, row in enumerate(initial["A"][k])
-                    for item in (f"A:{k}:{i}", pack(row))
-                ]
-            else:
-                fields += [f"A:{k}", pack(initial["A"][k])]
-    if config.kind == "qlearning":
-        for name in ("gamma", "alpha", "alpha_decay"):
-            fields += [name, json_number(getattr(policy, name))]
-        for state in range(config.n_states or 0):
-            fields += [f"Q:{state}", pack(initial["Q"][state])]
-            fields += [f"N:{state}", pack(initial["visits"][state])]
+#: What the store keeps for every policy, whatever its algorithm: the learned count and reward
+#: sum of each arm (for a counting bandit, its whole state; for the others, its statistics).
+ARM_STATISTICS = ("n", "reward_sum")
+
+
+def state_fields(arrays: dict[str, np.ndarray]) -> list[bytes | str]:
+    """State arrays as the model hash's fields (name, value pairs): a vector whole, a matrix by
+    rows (``Q:<s>``), a stack of matrices by rows (``A:<k>:<i>``). A reward then rewrites only the
+    rows it changes (``lua/common.lua``)."""
+    fields: list[bytes | str] = []
+    for name, array in arrays.items():
+        if array.ndim == 1:
+            fields += [name, pack(array)]
+        else:
+            for index in np.ndindex(array.shape[:-1]):
+                fields += [":".join((name, *map(str, index))), pack(array[index])]
     return fields
+
+
+def state_from_fields(fields: dict[bytes, bytes], names: set[str]) -> dict[str, np.ndarray]:
+    """The arrays ``names`` from the model hash's fields (the inverse of :func:`state_fields`)."""
+    rows: dict[str, dict[tuple[int, ...], np.ndarray]] = {name: {} for name in names}
+    for key, value in fields.items():
+        name, *position = key.decode().split(":")
+        if name in rows:
+            rows[name][tuple(map(int, position))] = np.frombuffer(value, dtype="<f8")
+    arrays = {}
+    for name, parts in rows.items():
+        if () in parts:  # a vector
+            arrays[name] = parts[()].astype(np.float64)
+            continue
+        indices = np.array(list(parts))
+        array = np.empty((*(indices.max(axis=0) + 1), len(next(iter(parts.values())))))
+        for index, row in parts.items():
+            array[index] = row
+        arrays[name] = array
+    return arrays
+
+
+def initial_fields(config: PolicyConfig) -> list[bytes | str]:
+    """The model hash's initial fields as name, value pairs: the state of a fresh sdm_core
+    policy under its names, with what the update needs (``lua/common.lua``)."""
+    policy = config.new_policy()
+    zeros = np.zeros(config.n_arms)
+    arrays = {name: zeros for name in ARM_STATISTICS} | policy.state_arrays()
+    meta: list[bytes | str] = ["kind", config.kind, "K", str(config.n_arms)]
+    meta += ["d", str(config.context_dim or 0)]
+    for name in policy.update_parameters:
+        value = getattr(policy, name)
+        meta += [name, ("1" if value else "0") if isinstance(value, bool) else json_number(value)]
+    return meta + state_fields(arrays)
+
+
+def state_names(config: PolicyConfig) -> set[str]:
+    """The state arrays the store keeps for ``config``'s policy."""
+    cls = config.policy_class
+    names = {f.name for f in dataclasses.fields(cls) if not f.init}
+    return (names - set(cls.derived_fields)) | set(ARM_STATISTICS)
 
 
 class PolicyKeys:
@@ -231,6 +262,7 @@ class RedisStore:
         self._step_decide = client.register_script(load_script("step_decide"))
         self._step_reward = client.register_script(load_script("step_reward"))
         self._sweeper_lock = client.register_script(load_script("sweeper_lock"))
+        self._migrate = client.register_script(load_script("migrate"))
 
     @classmethod
     def from_url(
@@ -318,6 +350,12 @@ class RedisStore:
         text = await self.client.get(PolicyKeys(name).config)
         return None if text is None else PolicyConfig.from_json(text)
 
+    async def migrate_models(self) -> int:
+        """Bring every model written by an earlier layout to the current one (see
+        ``lua/migrate.lua``); how many were migrated."""
+        names = [text(name) for name in await self.client.smembers(POLICY_INDEX)]
+        return sum([int(await self._migrate(keys=[PolicyKeys(name).model])) for name in names])
+
     async def list_policies(self) -> list[tuple[PolicyConfig, int]]:
         """Every policy with its model version, by name, in two round trips."""
         names = sorted(text(n) for n in await self.client.smembers(POLICY_INDEX))
@@ -392,9 +430,10 @@ class RedisStore:
         return int(version), text(epoch), int(revision or 0)
 
     async def arm_statistics(self, config: PolicyConfig) -> tuple[int, np.ndarray, np.ndarray]:
-        """(version, n, s): the model version and the learned count and reward sum per arm."""
+        """(version, n, reward_sum): the model version and the learned count and reward sum per
+        arm."""
         version, n, s = await self.client.hmget(
-            PolicyKeys(config.name).model, ["version", "n", "s"]
+            PolicyKeys(config.name).model, ["version", *ARM_STATISTICS]
         )
         if version is None:
             raise PolicyNotFoundError(config.name)
@@ -405,24 +444,11 @@ class RedisStore:
         fields = {raw(key): raw(value) for key, value in reply.items()}
         if not fields:
             return None
-        K, d = config.n_arms, config.context_dim or 0
-        arrays = {"n": unpack(fields[b"n"], (K,)), "s": unpack(fields[b"s"], (K,))}
-        if config.kind == "linucb" and config.shared_model:
-            rows = [unpack(fields[f"A:0:{i}".encode()], (d,)) for i in range(d)]
-            arrays["A"] = np.stack(rows)[None]
-            arrays["b"] = unpack(fields[b"b:0"], (1, d))
-        elif config.kind == "linucb":
-            arrays["A"] = np.stack([unpack(fields[f"A:{k}".encode()], (d, d)) for k in range(K)])
-            arrays["b"] = np.stack([unpack(fields[f"b:{k}".encode()], (d,)) for k in range(K)])
-        if config.kind == "qlearning":
-            states = range(config.n_states or 0)
-            arrays["Q"] = np.stack([unpack(fields[f"Q:{s}".encode()], (K,)) for s in states])
-            arrays["visits"] = np.stack([unpack(fields[f"N:{s}".encode()], (K,)) for s in states])
         return LearnedModel(
             version=int(fields[b"version"]),
             epoch=text(fields[b"epoch"]),
             revision=int(fields.get(b"revision", b"0")),
-            arrays=arrays,
+            arrays=state_from_fields(fields, state_names(config)),
         )
 
     # -- decisions and rewards -----------------------------------------------------------------

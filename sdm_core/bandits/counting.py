@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from sdm_core.bandits.base import BanditPolicy
-from sdm_core.learner import FloatArray
+from sdm_core.learner import FloatArray, IntArray
 
 
 @dataclass(kw_only=True)
@@ -33,6 +33,9 @@ class CountingPolicy(BanditPolicy):
     def mu_hat(self) -> FloatArray:
         """Empirical mean reward of each arm (0 for arms never rewarded)."""
         return self.reward_sum / np.maximum(self.n, 1.0)
+
+    def greedy_actions(self, observations: ArrayLike | None, n: int) -> IntArray:
+        return np.full(n, int(self.mu_hat.argmax()), dtype=np.int64)
 
     def update(self, context: ArrayLike | None, arm: int, reward: float) -> None:
         self.check_arm_reward(arm, reward)

@@ -37,6 +37,7 @@ from sdm_core.bandits.base import BanditPolicy
 from sdm_core.learner import (
     BoolArray,
     FloatArray,
+    IntArray,
     argmax_probabilities,
     as_finite_vector,
     batch_argmax_probabilities,
@@ -73,6 +74,8 @@ class LinUCB(BanditPolicy):
 
     algorithm = "linucb"
     observes = "context"
+    update_rule = "linucb"
+    update_parameters = ("shared_model",)
     derived_fields = ("A_inv", "theta")
 
     context_dim: int
@@ -118,6 +121,23 @@ class LinUCB(BanditPolicy):
             )
         return x
 
+    def check_contexts(self, contexts: ArrayLike | None, n: int) -> FloatArray:
+        """``n`` events' contexts, ``(n, d)`` or ``(n, K, d)``, checked."""
+        if contexts is None:
+            raise ValueError("LinUCB needs a context for every event; these events have none")
+        X = as_finite_vector(contexts, "contexts")
+        d, k = self.context_dim, self.n_arms
+        if self.shared_model and X.shape[1:] != (k, d):
+            raise ValueError(f"each event's context must have shape ({k}, {d}), got {X.shape[1:]}")
+        if X.shape[1:] != (d,) and X.shape[1:] != (k, d):
+            raise ValueError(
+                f"each event's context must have shape ({d},) or ({k}, {d}) (one row per arm), "
+                f"got {X.shape[1:]}"
+            )
+        if len(X) != n:
+            raise ValueError(f"{len(X)} contexts for {n} events")
+        return X
+
     def model_of(self, arm: int) -> int:
         """The index of the ridge regression ``(A, b)`` that arm ``arm`` learns into."""
         return 0 if self.shared_model else arm
@@ -139,6 +159,20 @@ class LinUCB(BanditPolicy):
         assert self.alpha is not None
         bounds: FloatArray = mean + self.alpha * width
         return bounds
+
+    def scores(self, obs: ArrayLike | None) -> FloatArray:
+        return self.upper_bounds(self.check_context(obs))
+
+    def greedy_actions(self, observations: ArrayLike | None, n: int) -> IntArray:
+        """``argmax_k theta_k^T x`` of each context (the ridge estimate, without the bonus)."""
+        X = self.check_contexts(observations, n)
+        if X.ndim == 2:  # one context for every arm
+            means = X @ self.theta[0].T if self.shared_model else X @ self.theta.T
+        else:
+            theta = self.theta[[self.model_of(k) for k in range(self.n_arms)]]
+            means = np.einsum("tki,ki->tk", X, theta)
+        actions: IntArray = means.argmax(axis=1)
+        return actions
 
     def batch_upper_bounds(self, X: FloatArray, arms: BoolArray | None = None) -> FloatArray:
         """:meth:`upper_bounds` of ``n`` events at once: ``X`` is ``(n, d)`` or ``(n, K, d)``.
@@ -165,19 +199,7 @@ class LinUCB(BanditPolicy):
     def batch_probabilities(self, contexts: ArrayLike | None, eligible: ArrayLike) -> FloatArray:
         """Line 11 for ``n`` events at once, ties split evenly, mixed with ``exploration``."""
         masks = eligible_masks(eligible, self.n_arms)
-        if contexts is None:
-            raise ValueError("LinUCB needs a context for every event; these events have none")
-        X = as_finite_vector(contexts, "contexts")
-        d, k = self.context_dim, self.n_arms
-        if self.shared_model and X.shape[1:] != (k, d):
-            raise ValueError(f"each event's context must have shape ({k}, {d}), got {X.shape[1:]}")
-        if X.shape[1:] != (d,) and X.shape[1:] != (k, d):
-            raise ValueError(
-                f"each event's context must have shape ({d},) or ({k}, {d}) (one row per arm), "
-                f"got {X.shape[1:]}"
-            )
-        if len(X) != len(masks):
-            raise ValueError(f"{len(X)} contexts for {len(masks)} events")
+        X = self.check_contexts(contexts, len(masks))
         some_eligible = np.asarray(masks.any(axis=0), dtype=bool)
         p = batch_argmax_probabilities(self.batch_upper_bounds(X, some_eligible), masks)
         return self.mix_exploration(p, masks)

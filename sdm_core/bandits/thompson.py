@@ -112,6 +112,9 @@ class ThompsonSampling(CountingPolicy):
             self.cache[key] = cached
         return cached
 
+    def reward_range(self) -> tuple[float, float]:
+        return (0.0, 1.0) if self.likelihood == "bernoulli" else super().reward_range()
+
     def update(self, context: ArrayLike | None, arm: int, reward: float) -> None:
         if self.likelihood == "bernoulli" and not 0.0 <= reward <= 1.0:
             raise ValueError(f"bernoulli Thompson sampling needs rewards in [0, 1], got {reward}")

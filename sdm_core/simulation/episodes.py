@@ -48,15 +48,12 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from sdm_core import dp
-from sdm_core.bandits import LinUCB
-from sdm_core.bandits.counting import CountingPolicy
 from sdm_core.dp import FloatArray, IntArray
 from sdm_core.envs.landing_mdp import LandingPageMDP, TabularModel
 from sdm_core.learner import DiscretePolicy, Transition
 from sdm_core.policies import ALGORITHMS, make_policy
 from sdm_core.simulation.runner import Z_95, ProgressCallback, check_seeds, distinct_specs
 from sdm_core.specs import ParamValue, PolicySpec, parse_policy_spec
-from sdm_core.tabular import QLearning
 
 Setting = Literal["MAB", "CB", "SDM"]
 
@@ -119,49 +116,41 @@ def greedy_value(model: TabularModel, actions: IntArray) -> float:
 
 @dataclass
 class Learner:
-    """A policy and what it sees of a step: its Table 1 row decides (see the module docstring)."""
+    """A policy and what it sees of a step: its Table 1 row decides (see the module docstring),
+    read from what the policy observes (a state id, a context, nothing)."""
 
     policy: DiscretePolicy
     n_states: int
     setting: Setting = field(init=False)
-    _one_hot: FloatArray = field(init=False, repr=False)
+    #: What the policy observes in each state: the state ids, the one-hot ``e_s``, or nothing.
+    observations: Any = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        if isinstance(self.policy, QLearning):
-            self.setting = "SDM" if self.policy.gamma > 0 else "CB"
+        observes = self.policy.observes
+        if observes == "state":
+            self.setting = "SDM" if self.policy.bootstraps else "CB"
+            self.observations = range(self.n_states)
+        elif observes == "context":
+            self.setting, self.observations = "CB", np.eye(self.n_states)
         else:
-            self.setting = "CB" if isinstance(self.policy, LinUCB) else "MAB"
-        self._one_hot = np.eye(self.n_states) if isinstance(self.policy, LinUCB) else np.eye(0)
+            self.setting, self.observations = "MAB", None
 
     def context(self, state: int) -> Any:
         """The state id for Q-learning, ``e_s`` for a contextual bandit, nothing for a MAB."""
-        if isinstance(self.policy, QLearning):
-            return state
-        return self._one_hot[state] if isinstance(self.policy, LinUCB) else None
+        return None if self.observations is None else self.observations[state]
 
     def select(self, state: int, rng: np.random.Generator) -> int:
         return self.policy.select(self.context(state), rng).arm
 
     def update(self, state: int, action: int, reward: float, next_state: int | None) -> None:
-        """A full step for Q-learning (``None`` ends the episode); the reward alone otherwise."""
+        """A full step (``None`` ends the episode); a bandit learns the reward alone."""
         obs = self.context(state)
-        if isinstance(self.policy, QLearning):
-            done = next_state is None
-            self.policy.learn(Transition(obs, action, reward, next_state, terminated=done))
-        else:
-            self.policy.learn(Transition(obs, action, reward))
+        done = next_state is None
+        self.policy.learn(Transition(obs, action, reward, next_state, terminated=done))
 
     def greedy_actions(self) -> IntArray:
         """The action the learned estimates rank first in every state, ties to the lowest."""
-        policy = self.policy
-        if isinstance(policy, QLearning):
-            return policy.greedy_actions()
-        if isinstance(policy, LinUCB):
-            actions: IntArray = policy.theta.argmax(axis=0)  # theta_k^T e_s = theta[k, s]
-            return actions
-        if isinstance(policy, CountingPolicy):
-            return np.full(self.n_states, int(policy.mu_hat.argmax()), dtype=np.int64)
-        raise TypeError(f"no greedy policy for {type(policy).__name__}")
+        return self.policy.greedy_actions(self.observations, self.n_states)
 
 
 LearnerFactory = Callable[[np.random.Generator], Learner]

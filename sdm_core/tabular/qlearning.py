@@ -71,6 +71,8 @@ class QLearning(DiscretePolicy):
 
     algorithm = "qlearning"
     observes = "state"
+    update_rule = "qlearning"
+    update_parameters = ("gamma", "alpha", "alpha_decay")
 
     n_states: int
     gamma: float = 0.95
@@ -131,10 +133,14 @@ class QLearning(DiscretePolicy):
         next_state = None if transition.terminated else transition.next_obs
         self.update(transition.obs, int(transition.action), float(transition.reward), next_state)
 
-    def greedy_actions(self) -> IntArray:
-        """``argmax_a Q(s, a)`` for every state, ties to the lowest action."""
-        actions: IntArray = self.Q.argmax(axis=1)
+    def greedy_actions(self, observations: ArrayLike | None, n: int) -> IntArray:
+        """``argmax_a Q(s, a)`` for each of ``n`` state ids, ties to the lowest action."""
+        actions: IntArray = self.Q[self.state_indices(observations, n)].argmax(axis=1)
         return actions
+
+    @property
+    def bootstraps(self) -> bool:
+        return self.gamma > 0.0
 
     def state_index(self, state: ArrayLike | None) -> int:
         """``state`` as a validated state id."""

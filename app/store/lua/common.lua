@@ -2,11 +2,13 @@
 -- learn() applies one observed reward to a bandit's additive sufficient statistics, and
 -- learn_step() one step (s, a, r, s') to Q-learning's table, exactly as sdm_core does in NumPy
 -- (same float64 operations in the same order, so the results are equal):
---   every algorithm: n[arm] += 1, s[arm] += reward                  (sdm_core.bandits.counting)
+--   every algorithm: n[arm] += 1, reward_sum[arm] += reward       (sdm_core.bandits.counting)
 --   linucb:          A[arm] += x x^T, b[arm] += reward x            (notes §2.2.1, Alg. 3, l. 12-13)
---                    (with a shared model, 'shared' = '1': A[0] by rows and b[0] for every arm)
+--                    (with a shared model, 'shared_model' = '1': A[0] and b[0] for every arm)
 --   qlearning:       Q(s,a) += alpha_t (r + gamma max_a' Q(s',a') - Q(s,a))   (notes §9.2.1, Eq. 42)
--- Arrays are stored as little-endian float64 strings in the policy's model hash.
+-- Arrays are stored as little-endian float64 strings in the policy's model hash, under the
+-- library's names: a vector whole ('n'), a matrix by rows ('Q:<s>', 'visits:<s>', 'b:<k>'), a
+-- stack of matrices by rows ('A:<k>:<i>') (app/store/redis_store.py, state_fields).
 
 local CHUNK = 200  -- doubles per struct call: fast, and well under the C stack limit
 
@@ -38,19 +40,19 @@ local function now_ms()
 end
 
 local function count_reward(model_key, K, arm, reward)
-  local counts = redis.call('HMGET', model_key, 'n', 's')
+  local counts = redis.call('HMGET', model_key, 'n', 'reward_sum')
   local n, s = unpack_doubles(counts[1], K), unpack_doubles(counts[2], K)
   n[arm + 1] = n[arm + 1] + 1.0
   s[arm + 1] = s[arm + 1] + reward
-  redis.call('HSET', model_key, 'n', pack_doubles(n), 's', pack_doubles(s))
+  redis.call('HSET', model_key, 'n', pack_doubles(n), 'reward_sum', pack_doubles(s))
 end
 
--- A shared model keeps A by rows ('A:0:<i>'): a sparse x changes only the rows where it is
--- not 0, so only those are read and written.
-local function learn_rows(model_key, d, x, nonzero)
+-- A model's A is kept by rows ('A:<model>:<i>'): x x^T changes only the rows and columns where x
+-- is not 0, so only those rows are read and written.
+local function learn_rows(model_key, model, d, x, nonzero)
   if #nonzero == 0 then return end
   local names = {}
-  for k, i in ipairs(nonzero) do names[k] = 'A:0:' .. (i - 1) end
+  for k, i in ipairs(nonzero) do names[k] = 'A:' .. model .. ':' .. (i - 1) end
   local rows = redis.call('HMGET', model_key, unpack(names))
   local updates = {}
   for k, i in ipairs(nonzero) do
@@ -65,13 +67,12 @@ local function learn_rows(model_key, d, x, nonzero)
 end
 
 local function learn(model_key, arm, reward, x_packed)
-  local meta = redis.call('HMGET', model_key, 'kind', 'K', 'd', 'shared')
+  local meta = redis.call('HMGET', model_key, 'kind', 'K', 'd', 'shared_model')
   local kind, K, d = meta[1], tonumber(meta[2]), tonumber(meta[3])
   count_reward(model_key, K, arm, reward)
   if kind == 'linucb' then
-    local shared = meta[4] == '1'
     local model = arm
-    if shared then model = 0 end
+    if meta[4] == '1' then model = 0 end  -- one model shared by every arm
     local x = unpack_doubles(x_packed, d)
     local b = unpack_doubles(redis.call('HGET', model_key, 'b:' .. model), d)
     local nonzero = {}  -- x x^T changes only the rows and columns where x is not 0
@@ -82,18 +83,7 @@ local function learn(model_key, arm, reward, x_packed)
       b[i] = b[i] + reward * x[i]
     end
     redis.call('HSET', model_key, 'b:' .. model, pack_doubles(b))
-    if shared then
-      learn_rows(model_key, d, x, nonzero)
-    else
-      local A = unpack_doubles(redis.call('HGET', model_key, 'A:' .. model), d * d)
-      for _, i in ipairs(nonzero) do
-        local xi, row = x[i], (i - 1) * d
-        for _, j in ipairs(nonzero) do
-          A[row + j] = A[row + j] + xi * x[j]
-        end
-      end
-      redis.call('HSET', model_key, 'A:' .. model, pack_doubles(A))
-    end
+    learn_rows(model_key, model, d, x, nonzero)
   end
   return redis.call('HINCRBY', model_key, 'version', 1)
 end
@@ -102,7 +92,7 @@ end
 -- The step size is alpha / N(s,a)^alpha_decay with N(s,a) counting this update.
 local function learn_step(model_key, state, arm, reward, next_state)
   local meta = redis.call('HMGET', model_key, 'K', 'gamma', 'alpha', 'alpha_decay',
-    'Q:' .. state, 'N:' .. state)
+    'Q:' .. state, 'visits:' .. state)
   local K = tonumber(meta[1])
   count_reward(model_key, K, arm, reward)
   local q, visits = unpack_doubles(meta[5], K), unpack_doubles(meta[6], K)
@@ -122,7 +112,8 @@ local function learn_step(model_key, state, arm, reward, next_state)
   visits[a] = visits[a] + 1.0
   local step = tonumber(meta[3]) / visits[a] ^ tonumber(meta[4])
   q[a] = q[a] + step * (target - q[a])
-  redis.call('HSET', model_key, 'Q:' .. state, pack_doubles(q), 'N:' .. state, pack_doubles(visits))
+  redis.call('HSET', model_key, 'Q:' .. state, pack_doubles(q), 'visits:' .. state,
+    pack_doubles(visits))
   return redis.call('HINCRBY', model_key, 'version', 1)
 end
 
