@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import contextlib
-import importlib
 import ipaddress
 import os
 import shutil
 import signal
 import socket
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import uvicorn
@@ -70,30 +67,21 @@ def serve(
             metrics_dir.mkdir(parents=True)
             os.environ["PROMETHEUS_MULTIPROC_DIR"] = str(metrics_dir)
             os.environ[PARENT_PID] = str(os.getpid())  # workers die with this process
-        with light_main_module():
-            uvicorn.run(
-                "app.main:create_app",
-                factory=True,
-                host=host,
-                port=port,
-                workers=workers,
-                access_log=access_log,
-                log_level="info",
-                timeout_keep_alive=settings.keep_alive_seconds,
-                timeout_worker_healthcheck=settings.worker_healthcheck_seconds,
-            )
+        # Workers begin by importing this process's __main__ (multiprocessing's spawn): the
+        # `sdm` command line, which imports a command's modules only when it runs, so a worker
+        # answers uvicorn's health check at once.
+        uvicorn.run(
+            "app.main:create_app",
+            factory=True,
+            host=host,
+            port=port,
+            workers=workers,
+            access_log=access_log,
+            log_level="info",
+            timeout_keep_alive=settings.keep_alive_seconds,
+            timeout_worker_healthcheck=settings.worker_healthcheck_seconds,
+        )
     finally:
         if embedded is not None:
             embedded.shutdown()
         lock.release()
-
-
-@contextlib.contextmanager
-def light_main_module() -> Iterator[None]:
-    """Workers start from :mod:`app.spawn`, not from the ``sdm`` command line (see there)."""
-    main = sys.modules["__main__"]
-    sys.modules["__main__"] = importlib.import_module("app.spawn")
-    try:
-        yield
-    finally:
-        sys.modules["__main__"] = main

@@ -1,59 +1,71 @@
-"""The ``sdm`` command line: one app, one command per task (``sdm simulate``, ...).
+"""The ``sdm`` command line, composed from the commands that packages contribute.
 
-``sdm simulate`` runs bandit policies on a simulated environment over several seeds and reports
-their cumulative pseudo-regret (notes §2.1 Eq. 2): a table, optionally a plot like the notes'
-Figure 1b and a JSON file of the curves. On a sequential environment (``--env landing-mdp``) it
-runs ``--episodes`` episodes instead and compares the rows of notes §3, Table 1 (MAB, CB and SDM
-policies) by their return against the optimal and the myopic policy's. Bad input exits with
-code 2 and a one-line message.
+Each command is an entry point of the ``sdm.commands`` group (``name = "module:function"`` or a
+Typer app for a group of subcommands), as pytest plugins and Flask's CLI are: the library brings
+``simulate`` and ``evaluate``, the service ``serve``, the load tests ``loadtest``. A command's
+module is imported only when that command runs (``sdm --help`` imports them all), so ``sdm
+serve`` does not import the simulations, and a command whose extra is not installed says which
+one to install. Bad input exits with code 2 and a one-line message (:mod:`sdm_core.usage`).
 """
 
 from __future__ import annotations
 
-import json
-import time
-from pathlib import Path
-from typing import Annotated, Any
+from importlib.metadata import EntryPoint, entry_points
 
 import typer
-from rich.console import Console
-from rich.table import Table
+from typer import _click as click  # typer's own copy of click, which its groups extend
+from typer.core import TyperGroup
 
-from sdm_core.envs import ENVS, make_env
-from sdm_core.envs.base import BanditEnv
-from sdm_core.ope.cli import evaluate_command
-from sdm_core.simulation import (
-    RegretCurves,
-    check_specs,
-    compare,
-    parse_value,
-    plot_regret,
-    progress_bar,
-    summary,
-)
-from sdm_core.simulation.episodes import (
-    SEQUENTIAL_ENVS,
-    EpisodeCurves,
-    EpisodicEnv,
-    References,
-    check_episode_specs,
-    compare_episodes,
-    reference_values,
-)
-from sdm_core.simulation.report import episode_summary, plot_episode_returns
-from sdm_core.specs import ParamValue, PolicySpec
-from sdm_core.usage import fail
+from sdm_core.usage import needs_extra
 
-#: Policies compared when no ``--policy`` is given; LinUCB joins them on contextual envs.
-DEFAULT_POLICIES = ("etc", "ucb", "epsilon_greedy", "thompson")
-CONTEXTUAL_POLICIES = ("linucb",)
-#: One policy per row of notes §3, Table 1 (SDM, CB, MAB) on sequential environments.
-SEQUENTIAL_POLICIES = ("qlearning", "linucb", "ucb")
-DEFAULT_HORIZON = 10_000
-DEFAULT_EPISODES = 20_000
+#: The entry-point group of the commands.
+GROUP = "sdm.commands"
+#: The extra that brings what each command needs beyond the library.
+EXTRAS = {"serve": "service", "loadtest": "loadtest", "train": "deep"}
+
+
+def commands() -> dict[str, EntryPoint]:
+    return {point.name: point for point in entry_points(group=GROUP)}
+
+
+class Commands(TyperGroup):
+    """The root group: its commands are the entry points, each loaded when it is needed."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(commands())
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        point = commands().get(cmd_name)
+        if point is None:
+            return None
+        try:
+            target = point.load()
+        except ImportError as error:
+            return unavailable(cmd_name, error)
+        if isinstance(target, typer.Typer):
+            return typer.main.get_command(target)
+        single = typer.Typer(add_completion=False)
+        single.command(cmd_name)(target)
+        return typer.main.get_command(single)
+
+
+def unavailable(name: str, error: ImportError) -> click.Command:
+    """A stand-in for a command whose dependencies are not installed: it says which extra to
+    install, whatever its arguments."""
+    extra = EXTRAS.get(name, "all")
+    stand_in = typer.Typer(add_completion=False)
+    everything = {"allow_extra_args": True, "ignore_unknown_options": True}
+
+    @stand_in.command(name, help=f"(not installed: needs [{extra}])", context_settings=everything)
+    def command() -> None:
+        needs_extra(name, extra, error)
+
+    return typer.main.get_command(stand_in)
+
 
 app = typer.Typer(
     name="sdm",
+    cls=Commands,
     help="sdm: a decision service and the sequential decision making algorithms of the notes.",
     no_args_is_help=True,
     add_completion=False,
@@ -64,387 +76,6 @@ app = typer.Typer(
 @app.callback()
 def main() -> None:
     """sdm: a decision service and the sequential decision making algorithms of the notes."""
-
-
-@app.command()
-def simulate(
-    env: Annotated[
-        str,
-        typer.Option(
-            help=f"Environment to simulate: {', '.join(ENVS)} (bandits, run for --horizon rounds)"
-            f" or {', '.join(SEQUENTIAL_ENVS)} (sequential, run for --episodes episodes)."
-        ),
-    ] = "landing-pages",
-    env_param: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--env-param", help="Environment parameter key=value (repeatable), e.g. n_pages=10."
-        ),
-    ] = None,
-    env_seed: Annotated[
-        int | None,
-        typer.Option(help="Seed of a bandit environment's instance (its arms' true means); 0."),
-    ] = None,
-    policy: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--policy",
-            "-p",
-            help="Policy spec algorithm[:key=value,...] (repeatable), e.g. linucb:delta=0.1,lam=2"
-            " or ucb:label=UCB. Default: "
-            + ", ".join(DEFAULT_POLICIES)
-            + " (and linucb on contextual environments); on sequential environments "
-            + ", ".join(SEQUENTIAL_POLICIES)
-            + ".",
-        ),
-    ] = None,
-    horizon: Annotated[
-        int | None,
-        typer.Option("--horizon", "-T", help=f"Bandits: rounds T per seed ({DEFAULT_HORIZON})."),
-    ] = None,
-    episodes: Annotated[
-        int | None,
-        typer.Option(
-            "--episodes", "-E", help=f"Sequential: episodes per seed ({DEFAULT_EPISODES})."
-        ),
-    ] = None,
-    seeds: Annotated[int, typer.Option("--seeds", "-n", help="Seeds N (seeds 0..N-1).")] = 20,
-    plot: Annotated[
-        Path | None,
-        typer.Option(help="Write the regret curves (episode returns if sequential) to this PNG."),
-    ] = None,
-    json_path: Annotated[
-        Path | None,
-        typer.Option("--json", help="Write the mean curves and final figures to this JSON file."),
-    ] = None,
-    progress: Annotated[
-        bool, typer.Option("--progress/--no-progress", help="Show a progress bar on stderr.")
-    ] = True,
-) -> None:
-    """Compare bandit policies by their cumulative regret on simulated users (notes §2.1 Eq. 2).
-
-    Prints, per policy, the mean final regret over seeds with its 95% confidence interval, the
-    regret per round and the reward per round; --plot draws the regret curves. All policies meet
-    the same users on the same seeds.
-
-    With --env landing-mdp (notes §3): Q-learning (SDM), a contextual bandit on the state (CB) and
-    a context-free bandit (MAB) run --episodes episodes; the table gives each policy's mean return
-    over the last 10% of episodes, the exact return of its greedy policy, and the optimal and
-    myopic returns; --plot draws the moving-average returns.
-    """
-    if env not in ENVS and env not in SEQUENTIAL_ENVS:
-        fail(f"unknown environment {env!r}; choose one of {', '.join([*ENVS, *SEQUENTIAL_ENVS])}")
-    if seeds < 1:
-        fail(f"--seeds must be at least 1, got {seeds}")
-    for option, path in (("--plot", plot), ("--json", json_path)):
-        if path is not None and not path.parent.is_dir():
-            fail(f"{option}: directory {str(path.parent)!r} does not exist")
-    if env in SEQUENTIAL_ENVS:
-        if horizon is not None:
-            fail(f"--horizon is for bandit environments; {env} runs --episodes episodes")
-        if env_param:
-            fail(f"{env} has no parameters; leave out --env-param")
-        if env_seed is not None:
-            fail(f"{env} is one fixed MDP; leave out --env-seed (--seeds sets the randomness)")
-        simulate_sequential(env, policy, episodes, seeds, plot, json_path, progress)
-        return
-    if episodes is not None:
-        fail(
-            f"--episodes is for sequential environments ({', '.join(SEQUENTIAL_ENVS)}); "
-            f"{env} runs --horizon rounds"
-        )
-    horizon = DEFAULT_HORIZON if horizon is None else horizon
-    env_seed = 0 if env_seed is None else env_seed
-    if horizon < 1:
-        fail(f"--horizon must be at least 1 round, got {horizon}")
-    environment = build_env(env, env_param or [], env_seed)
-    specs = parse_specs(policy, environment, horizon)
-
-    started = time.perf_counter()
-    try:
-        if progress:
-            total = len(specs) * seeds * horizon
-            with progress_bar(total, f"{env}, {len(specs)} policies") as advance:
-                results = compare(environment, specs, horizon, range(seeds), progress=advance)
-        else:
-            results = compare(environment, specs, horizon, range(seeds))
-    except ValueError as error:
-        fail(str(error))
-    elapsed = time.perf_counter() - started
-
-    console = Console()
-    console.print(results_table(results, env, env_seed, elapsed))
-    if plot is not None:
-        plot_regret(results, plot, env_name=env)
-        typer.echo(f"regret plot written to {plot}")
-    if json_path is not None:
-        document = results_document(results, specs, env, env_param or [], env_seed)
-        json_path.write_text(json.dumps(document) + "\n")
-        typer.echo(f"results written to {json_path}")
-
-
-app.command("evaluate")(evaluate_command)
-
-
-@app.command()
-def serve(
-    host: Annotated[str, typer.Option(help="Address to listen on.")] = "127.0.0.1",
-    port: Annotated[int, typer.Option(help="Port to listen on.")] = 8000,
-    workers: Annotated[int, typer.Option(help="Worker processes sharing the state.")] = 1,
-    data_dir: Annotated[Path, typer.Option(help="Data directory of the embedded Redis.")] = Path(
-        ".sdm"
-    ),
-    redis_url: Annotated[
-        str | None,
-        typer.Option(help="External Redis 6.2+ (redis://host:port/0); default: embedded."),
-    ] = None,
-    access_log: Annotated[bool, typer.Option(help="Log every request.")] = False,
-) -> None:
-    """Run the decision service (HTTP API at /v1, OpenAPI docs at /docs)."""
-    from app.server import serve as run_service  # the library never needs the service
-
-    try:
-        run_service(host, port, workers, data_dir, redis_url, access_log)
-    except ValueError as error:
-        fail(str(error))
-
-
-@app.command()
-def loadtest(
-    host: Annotated[
-        str | None,
-        typer.Option(help="Service to load, e.g. http://10.0.0.5:8000; default: start one here."),
-    ] = None,
-    users: Annotated[int, typer.Option(help="Simulated users (app front ends).")] = 50,
-    spawn_rate: Annotated[float, typer.Option(help="Users started per second.")] = 10.0,
-    duration: Annotated[float, typer.Option(help="Seconds of load.")] = 60.0,
-    workers: Annotated[
-        int, typer.Option(help="API worker processes of the service started here.")
-    ] = 1,
-    redis_url: Annotated[
-        str | None,
-        typer.Option(
-            help="Redis of the service started here (default: embedded); with --host, the "
-            "service's Redis, read for its CPU time only."
-        ),
-    ] = None,
-    api_key: Annotated[
-        str | None,
-        typer.Option(
-            envvar="SDM_LOADTEST_API_KEY", help="With --host: an admin key (creates the policies)."
-        ),
-    ] = None,
-    client_key: Annotated[
-        str | None,
-        typer.Option(help="With --host: the users' client key (default: --api-key)."),
-    ] = None,
-    out: Annotated[Path, typer.Option(help="Directory for the report.")] = Path("loadtest-report"),
-    locust_processes: Annotated[
-        int, typer.Option(help="Locust processes generating the load (>1: a master and workers).")
-    ] = 1,
-    think_time: Annotated[
-        float, typer.Option(help="Mean seconds between two visitors of one user.")
-    ] = 0.2,
-    seed: Annotated[int, typer.Option(help="Seed of the simulated visitors.")] = 0,
-) -> None:
-    """Load-test the service with simulated users: speed, CPU, regret, and no reward lost.
-
-    Starts the service (unless --host), creates fresh policies (linucb, thompson, ucb and
-    qlearning), runs Locust headless with bandit visitors and Q-learning sessions of sdm_core's
-    simulators, waits for the default rewards, and writes report.md, report.json and plots to
-    --out. Exit code 1 when the check fails: the server's learned counts must equal what the
-    clients sent and were told. Needs locust (pip install 'sdm\\[loadtest]').
-    """
-    try:  # the library never needs locust
-        from loadtests.runner import LoadtestError, LoadtestOptions, run_loadtest
-    except ImportError as error:
-        fail(f"the loadtests package is not importable ({error}); install sdm with [loadtest]")
-    options = LoadtestOptions(
-        host=host,
-        users=users,
-        spawn_rate=spawn_rate,
-        duration=duration,
-        workers=workers,
-        redis_url=redis_url,
-        api_key=api_key,
-        client_key=client_key,
-        out=out,
-        locust_processes=locust_processes,
-        think_time=think_time,
-        seed=seed,
-    )
-    try:
-        result = run_loadtest(options, echo=typer.echo)
-    except LoadtestError as error:
-        fail(str(error))
-    if not result.passed:
-        raise typer.Exit(1)
-
-
-def simulate_sequential(
-    name: str,
-    texts: list[str] | None,
-    episodes: int | None,
-    seeds: int,
-    plot: Path | None,
-    json_path: Path | None,
-    progress: bool,
-) -> None:
-    """``sdm simulate`` on a sequential environment: the Table 1 comparison of notes §3."""
-    episodes = DEFAULT_EPISODES if episodes is None else episodes
-    if episodes < 1:
-        fail(f"--episodes must be at least 1, got {episodes}")
-    environment: EpisodicEnv = SEQUENTIAL_ENVS[name]()
-    try:
-        specs = check_episode_specs(environment, texts or list(SEQUENTIAL_POLICIES), episodes)
-    except ValueError as error:
-        fail(str(error))
-    references = reference_values(environment.model())
-
-    started = time.perf_counter()
-    try:
-        if progress:
-            total = len(specs) * seeds * episodes
-            with progress_bar(total, f"{name}, {len(specs)} policies") as advance:
-                results = compare_episodes(
-                    environment, specs, episodes, range(seeds), progress=advance
-                )
-        else:
-            results = compare_episodes(environment, specs, episodes, range(seeds))
-    except ValueError as error:
-        fail(str(error))
-    elapsed = time.perf_counter() - started
-
-    Console().print(episodes_table(results, references, name, elapsed))
-    if plot is not None:
-        plot_episode_returns(results, plot, references=references, env_name=name)
-        typer.echo(f"returns plot written to {plot}")
-    if json_path is not None:
-        document = {
-            "env": name,
-            "episodes": episodes,
-            "seeds": list(results[0].seeds),
-            "optimum": references.optimum,
-            "myopic": references.myopic,
-            "policies": [
-                {"spec": spec.text(), **episode_summary(result)}
-                for spec, result in zip(specs, results, strict=True)
-            ],
-        }
-        json_path.write_text(json.dumps(document) + "\n")
-        typer.echo(f"results written to {json_path}")
-
-
-def episodes_table(
-    results: list[EpisodeCurves], references: References, env: str, elapsed: float
-) -> Table:
-    """One row per policy: its Table 1 row, the return of its last 10% of episodes with a 95%
-    interval, its greedy policy's exact return, the optimal and myopic returns, % of optimum."""
-    first = results[0]
-    table = Table(
-        title=f"{env}: {first.episodes} episodes, {first.n_seeds} seeds",
-        caption="return: mean of the last 10% of episodes ± 95% CI over seeds; greedy: exact "
-        f"return of the learned greedy policy (DP), % of opt. its share of the optimum; "
-        f"simulated in {elapsed:.1f} s",
-    )
-    for column in ("policy", "setting", "return", "greedy", "optimum", "myopic", "% of opt."):
-        table.add_column(column, justify="left" if column in ("policy", "setting") else "right")
-    for result in results:
-        half = result.final_return_half_width
-        spread = "" if result.n_seeds < 2 else f" ± {half:.2f}"
-        table.add_row(
-            result.label,
-            result.setting,
-            f"{result.final_return:.2f}{spread}",
-            f"{result.final_greedy_value:.3f}",
-            f"{references.optimum:.3f}",
-            f"{references.myopic:.3f}",
-            f"{100 * result.final_greedy_value / references.optimum:.1f}%",
-        )
-    return table
-
-
-def parse_key_values(items: list[str], option: str) -> dict[str, ParamValue]:
-    """``["n_pages=10", ...]`` as ``{"n_pages": 10, ...}``, values typed by ``parse_value``."""
-    params: dict[str, ParamValue] = {}
-    for item in items:
-        key, equals, raw = (part.strip() for part in item.partition("="))
-        if not equals or not key or not raw:
-            fail(f"{option} expects key=value, got {item!r}")
-        if key in params:
-            fail(f"{option} {key} is given twice")
-        params[key] = parse_value(raw)
-    return params
-
-
-def build_env(name: str, env_params: list[str], env_seed: int) -> BanditEnv:
-    """The bandit environment ``name`` of ``ENVS``, or exit 2 with why it cannot be built."""
-    params = parse_key_values(env_params, "--env-param")
-    try:
-        return make_env(name, seed=env_seed, **params)
-    except (TypeError, ValueError) as error:
-        fail(f"cannot build environment {name!r}: {error}")
-
-
-def parse_specs(texts: list[str] | None, env: BanditEnv, horizon: int) -> list[PolicySpec]:
-    """The ``--policy`` specs, or the default set suited to ``env``; exit 2 on a bad spec."""
-    if not texts:
-        texts = list(DEFAULT_POLICIES)
-        if env.context_shape is not None:
-            texts += CONTEXTUAL_POLICIES
-    for text in texts:
-        if text.partition(":")[0].strip() == "qlearning":
-            fail(f"qlearning learns from state transitions; run it on {', '.join(SEQUENTIAL_ENVS)}")
-    try:
-        return check_specs(env, texts, horizon)
-    except ValueError as error:
-        fail(str(error))
-
-
-def results_table(results: list[RegretCurves], env: str, env_seed: int, elapsed: float) -> Table:
-    """One row per policy: final regret, its 95% interval, regret / T and reward per round."""
-    first = results[0]
-    table = Table(
-        title=f"{env} (env seed {env_seed}): T = {first.horizon}, {first.n_seeds} seeds",
-        caption=f"pseudo-regret of notes §2.1 Eq. 2; simulated in {elapsed:.1f} s",
-    )
-    table.add_column("policy")
-    table.add_column("regret(T)", justify="right")
-    table.add_column("95% CI", justify="right")
-    table.add_column("regret / T", justify="right")
-    table.add_column("reward / round", justify="right")
-    for result in results:
-        low, high = result.lower[-1], result.upper[-1]
-        interval = "n/a (1 seed)" if result.n_seeds < 2 else f"[{low:.1f}, {high:.1f}]"
-        table.add_row(
-            result.label,
-            f"{result.final_regret:.1f}",
-            interval,
-            f"{result.final_regret / result.horizon:.4f}",
-            f"{result.mean_reward_per_round:.4f}",
-        )
-    return table
-
-
-def results_document(
-    results: list[RegretCurves],
-    specs: list[PolicySpec],
-    env: str,
-    env_params: list[str],
-    env_seed: int,
-) -> dict[str, Any]:
-    """The run as JSON values: its settings and, per policy, :func:`summary` and its spec."""
-    return {
-        "env": env,
-        "env_params": parse_key_values(env_params, "--env-param"),
-        "env_seed": env_seed,
-        "horizon": results[0].horizon,
-        "seeds": list(results[0].seeds),
-        "policies": [
-            {"spec": spec.text(), **summary(result)}
-            for spec, result in zip(specs, results, strict=True)
-        ],
-    }
 
 
 if __name__ == "__main__":

@@ -14,3 +14,8 @@ def fail(message: str) -> NoReturn:
     """Print ``error: message`` on stderr and exit with code 2 (bad input)."""
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(BAD_INPUT)
+
+
+def needs_extra(command: str, extra: str, error: ImportError) -> NoReturn:
+    """Exit 2 saying which extra brings what ``command`` could not import."""
+    fail(f"sdm {command} needs the [{extra}] extra ({error}): pip install '.[{extra}]'")
