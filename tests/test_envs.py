@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sdm_core.envs import (
+    BANDIT_ENVS,
     ENVS,
     BanditEnv,
     ContextualVisitors,
@@ -23,7 +24,7 @@ from sdm_core.envs.base import FloatArray
 from sdm_core.envs.page_features import PAGE_DIM, PAGE_FEATURE_NAMES
 from sdm_core.envs.visitors import AGE_RANGE, CONTEXT_DIM, FEATURE_NAMES, daypart
 
-ENV_NAMES = sorted(ENVS)
+ENV_NAMES = sorted(BANDIT_ENVS)
 VISITOR = {"age": 31, "gender": "f", "country": "fr", "hour": 14, "device": "mobile"}
 
 
@@ -74,12 +75,13 @@ def test_registered_env_has_protocol_shapes(name: str) -> None:
 
 
 def test_registry_names_are_the_ones_the_runner_uses() -> None:
-    assert set(ENVS) == {
+    assert set(BANDIT_ENVS) == {
         "landing-pages",
         "contextual-linear",
         "contextual-logistic",
         "page-features",
     }
+    assert set(ENVS) == {*BANDIT_ENVS, "landing-mdp"}
 
 
 @pytest.mark.parametrize("name", ENV_NAMES)
@@ -349,7 +351,7 @@ def test_wrong_context_is_rejected(name: str, context: FloatArray | None) -> Non
 @pytest.mark.parametrize("name", ENV_NAMES)
 @pytest.mark.parametrize("arm", [-1, 5, 1.5, True, "0"])
 def test_bad_arm_is_rejected(name: str, arm: object) -> None:
-    env = make_env(name, seed=0)
+    env: BanditEnv = make_env(name, seed=0)
     rng = np.random.default_rng(0)
     with pytest.raises(ValueError, match=r"arm must be an integer in \[0, 5\)"):
         env.sample_reward(env.sample_context(rng), arm, rng)  # type: ignore[arg-type]
@@ -426,3 +428,26 @@ def test_unknown_env_name_lists_the_choices() -> None:
 def test_unknown_env_parameter_is_rejected() -> None:
     with pytest.raises(ValueError, match=r"unknown parameter\(s\) \['n_arms'\].*n_pages"):
         make_env("landing-pages", n_arms=3)
+
+
+# --- Gymnasium ids -------------------------------------------------------------------------------
+
+
+def test_every_environment_is_a_gymnasium_id() -> None:
+    import gymnasium
+    from gymnasium.utils.env_checker import check_env
+
+    for name, entry in ENVS.items():
+        env = gymnasium.make(entry.gym_id).unwrapped
+        check_env(env, skip_render_check=True)
+        observation, info = env.reset(seed=0)
+        assert env.observation_space.contains(observation), name
+        if entry.kind == "bandit":
+            _, _, terminated, truncated, step_info = env.step(0)
+            mu = info["expected_rewards"]
+            assert terminated and not truncated  # one round is one episode
+            assert step_info["regret"] == pytest.approx(mu.max() - mu[0])
+            bandit: BanditEnv = make_env(name, seed=0)
+            assert env.action_space.n == bandit.n_arms  # type: ignore[attr-defined]
+    again = gymnasium.make("sdm/ContextualLinear-v0", seed=3, n_pages=3).unwrapped
+    assert again.action_space.n == 3  # type: ignore[attr-defined]

@@ -18,6 +18,7 @@ from sdm_core import dp
 from sdm_core.cli import app
 from sdm_core.envs import LandingPageMDP
 from sdm_core.envs.landing_mdp import PROFIT
+from sdm_core.learner import Z_95
 from sdm_core.simulation.episodes import (
     Learner,
     build_learner,
@@ -67,7 +68,7 @@ def test_runs_have_one_return_per_episode_and_a_greedy_value_per_checkpoint() ->
         assert run.returns.any()
         last_12 = run.returns[:, -12:].mean(axis=1)  # the last 10% of the episodes
         assert run.final_return == pytest.approx(last_12.mean())
-        assert run.final_return_half_width == pytest.approx(1.96 * last_12.std(ddof=1) / 2**0.5)
+        assert run.final_return_half_width == pytest.approx(Z_95 * last_12.std(ddof=1) / 2**0.5)
     assert simulate_episodes(ENV, "qlearning:gamma=0", 10, [0]).setting == "CB"  # myopic
 
 

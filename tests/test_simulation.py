@@ -15,7 +15,7 @@ import pytest
 from sdm_core.bandits import ExploreThenCommit, LinUCB
 from sdm_core.bandits.etc import default_m
 from sdm_core.envs.base import BanditEnv, FloatArray
-from sdm_core.learner import Decision, Transition
+from sdm_core.learner import Z_95, Decision, Transition
 from sdm_core.simulation import (
     Policy,
     PolicyFactory,
@@ -303,7 +303,7 @@ def test_confidence_band_contains_the_mean_and_shrinks_with_more_seeds() -> None
         assert np.all(result.lower <= result.mean)
         assert np.all(result.mean <= result.upper)
         final = result.cumulative_regret[:, -1]
-        half_width = 1.96 * final.std(ddof=1) / np.sqrt(result.n_seeds)
+        half_width = Z_95 * final.std(ddof=1) / np.sqrt(result.n_seeds)
         assert result.upper[-1] - result.mean[-1] == pytest.approx(half_width)
         assert result.mean[-1] - result.lower[-1] == pytest.approx(half_width)
         assert result.mean[-1] == pytest.approx(final.mean())

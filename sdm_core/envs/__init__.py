@@ -1,7 +1,7 @@
-"""Simulated users of the landing-page example (notes §2.1, §2.2), by name.
+"""Simulated users of the landing-page example (notes §2.1, §2.2, §3), by name: one registry.
 
-Every environment satisfies :class:`~sdm_core.envs.base.BanditEnv` and knows its exact expected
-rewards, so regret is exact. ``make_env(name, seed, **params)`` builds one from :data:`ENVS`:
+``make_env(name, seed, **params)`` builds one from :data:`ENVS`. Bandit environments satisfy
+:class:`~sdm_core.envs.base.BanditEnv` and know their exact expected rewards, so regret is exact:
 
 - ``"landing-pages"``: :meth:`LandingPages.random`, no context (notes §2.1);
 - ``"contextual-linear"`` / ``"contextual-logistic"``: :meth:`ContextualVisitors.random` with that
@@ -10,7 +10,10 @@ rewards, so regret is exact. ``make_env(name, seed, **params)`` builds one from 
   (notes §2.2.1, Li et al. 2010).
 
 Each takes ``n_pages`` (default 5) and ``seed`` (default 0), the seed of the instance.
-Sequential (notes §3): the Gymnasium env :class:`LandingPageMDP`, its :class:`TabularModel`.
+The sequential one (notes §3), ``"landing-mdp"``, is the Gymnasium env :class:`LandingPageMDP`
+with its exact :class:`TabularModel`. Every environment is also a Gymnasium id (``sdm/...``,
+:data:`ENVS` gives each one's), usable with ``gymnasium.make`` once this package is imported; a
+bandit is then episodes of one round (:class:`~sdm_core.envs.gym_bandit.BanditGymEnv`).
 
 >>> import numpy as np
 >>> env = make_env("contextual-linear", seed=1, n_pages=3)
@@ -23,7 +26,10 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import gymnasium
 
 from sdm_core.envs.base import BanditEnv
 from sdm_core.envs.landing_mdp import LandingPageMDP, TabularModel
@@ -38,7 +44,9 @@ from sdm_core.envs.visitors import (
 )
 
 __all__ = [
+    "BANDIT_ENVS",
     "ENVS",
+    "SEQUENTIAL_ENVS",
     "BanditEnv",
     "ContextualVisitors",
     "LandingPageMDP",
@@ -74,16 +82,42 @@ def page_features(n_pages: int = 5, seed: int = 0) -> BanditEnv:
     return PageFeatures.random(n_pages=n_pages, seed=seed)
 
 
-ENVS: dict[str, Callable[..., BanditEnv]] = {
-    "landing-pages": landing_pages,
-    "contextual-linear": contextual_linear,
-    "contextual-logistic": contextual_logistic,
-    "page-features": page_features,
+@dataclass(frozen=True)
+class EnvEntry:
+    """A registered environment: how to build it, whether it is a bandit (rounds) or
+    sequential (episodes of steps), and its Gymnasium id."""
+
+    factory: Callable[..., Any]
+    kind: Literal["bandit", "sequential"]
+    gym_id: str
+
+
+ENVS: dict[str, EnvEntry] = {
+    "landing-pages": EnvEntry(landing_pages, "bandit", "sdm/LandingPages-v0"),
+    "contextual-linear": EnvEntry(contextual_linear, "bandit", "sdm/ContextualLinear-v0"),
+    "contextual-logistic": EnvEntry(contextual_logistic, "bandit", "sdm/ContextualLogistic-v0"),
+    "page-features": EnvEntry(page_features, "bandit", "sdm/PageFeatures-v0"),
+    "landing-mdp": EnvEntry(LandingPageMDP, "sequential", "sdm/LandingMDP-v0"),
 }
+BANDIT_ENVS = tuple(name for name, entry in ENVS.items() if entry.kind == "bandit")
+SEQUENTIAL_ENVS = tuple(name for name, entry in ENVS.items() if entry.kind == "sequential")
+
+for _name, _entry in ENVS.items():
+    if _entry.gym_id not in gymnasium.registry:
+        if _entry.kind == "bandit":
+            gymnasium.register(
+                _entry.gym_id, "sdm_core.envs.gym_bandit:BanditGymEnv", kwargs={"name": _name}
+            )
+        else:
+            gymnasium.register(
+                _entry.gym_id, f"{_entry.factory.__module__}:{_entry.factory.__name__}"
+            )
 
 
-def make_env(name: str, seed: int = 0, **params: Any) -> BanditEnv:
-    """The environment registered as ``name`` in :data:`ENVS`, its instance drawn from ``seed``.
+def make_env(name: str, seed: int = 0, **params: Any) -> Any:
+    """The environment registered as ``name`` in :data:`ENVS`, its instance drawn from ``seed``
+    (a bandit's arms; the sequential environment is one fixed MDP, its randomness comes from
+    ``reset(seed=...)``).
 
     Parameters:
         name: one of :data:`ENVS`.
@@ -98,11 +132,14 @@ def make_env(name: str, seed: int = 0, **params: Any) -> BanditEnv:
         3
     """
     try:
-        factory = ENVS[name]
+        factory = ENVS[name].factory
     except KeyError:
         raise ValueError(f"unknown environment {name!r}; expected one of {sorted(ENVS)}") from None
-    accepted = [p for p in inspect.signature(factory).parameters if p != "seed"]
+    signature = inspect.signature(factory).parameters
+    accepted = [p for p in signature if p not in ("seed", "render_mode")]
     unknown = sorted(set(params) - set(accepted))
     if unknown:
         raise ValueError(f"unknown parameter(s) {unknown} for {name!r}; expected {accepted}")
-    return factory(seed=seed, **params)
+    if "seed" in signature:
+        params["seed"] = seed
+    return factory(**params)

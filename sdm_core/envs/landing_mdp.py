@@ -128,6 +128,10 @@ class LandingPageMDP(gymnasium.Env[int, int]):
 
     metadata = {"render_modes": ["ansi"], "render_fps": 4}  # noqa: RUF012 (as Env declares it)
 
+    #: The step index is part of the state, so the last step has no successor: its cut-off
+    #: (reported as truncated, a time limit) is the end of the MDP, and learners take it so.
+    truncation_is_terminal = True
+
     def __init__(self, render_mode: str | None = None) -> None:
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be None or 'ansi', got {render_mode!r}")

@@ -12,13 +12,13 @@ Policy specs are described in :mod:`sdm_core.specs`, the runner and its seeding 
 
 from __future__ import annotations
 
+from sdm_core.learner import Z_95
+from sdm_core.simulation.loop import ProgressCallback
 from sdm_core.simulation.progress import progress_bar
 from sdm_core.simulation.report import plot_regret, summary
 from sdm_core.simulation.runner import (
-    Z_95,
     Policy,
     PolicyFactory,
-    ProgressCallback,
     RegretCurves,
     build_policy,
     check_specs,

@@ -19,7 +19,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from sdm_core.envs import ENVS, make_env
+from sdm_core.envs import BANDIT_ENVS, ENVS, SEQUENTIAL_ENVS, make_env
 from sdm_core.envs.base import BanditEnv
 from sdm_core.simulation import (
     RegretCurves,
@@ -31,7 +31,6 @@ from sdm_core.simulation import (
     summary,
 )
 from sdm_core.simulation.episodes import (
-    SEQUENTIAL_ENVS,
     EpisodeCurves,
     EpisodicEnv,
     References,
@@ -56,7 +55,8 @@ def simulate(
     env: Annotated[
         str,
         typer.Option(
-            help=f"Environment to simulate: {', '.join(ENVS)} (bandits, run for --horizon rounds)"
+            help=f"Environment to simulate: {', '.join(BANDIT_ENVS)} (bandits, run for --horizon "
+            "rounds)"
             f" or {', '.join(SEQUENTIAL_ENVS)} (sequential, run for --episodes episodes)."
         ),
     ] = "landing-pages",
@@ -117,8 +117,8 @@ def simulate(
     over the last 10% of episodes, the exact return of its greedy policy, and the optimal and
     myopic returns; --plot draws the moving-average returns.
     """
-    if env not in ENVS and env not in SEQUENTIAL_ENVS:
-        fail(f"unknown environment {env!r}; choose one of {', '.join([*ENVS, *SEQUENTIAL_ENVS])}")
+    if env not in ENVS:
+        fail(f"unknown environment {env!r}; choose one of {', '.join(ENVS)}")
     if seeds < 1:
         fail(f"--seeds must be at least 1, got {seeds}")
     for option, path in (("--plot", plot), ("--json", json_path)):
@@ -181,7 +181,7 @@ def simulate_sequential(
     episodes = DEFAULT_EPISODES if episodes is None else episodes
     if episodes < 1:
         fail(f"--episodes must be at least 1, got {episodes}")
-    environment: EpisodicEnv = SEQUENTIAL_ENVS[name]()
+    environment: EpisodicEnv = make_env(name)
     try:
         specs = check_episode_specs(environment, texts or list(SEQUENTIAL_POLICIES), episodes)
     except ValueError as error:
@@ -268,7 +268,8 @@ def build_env(name: str, env_params: list[str], env_seed: int) -> BanditEnv:
     """The bandit environment ``name`` of ``ENVS``, or exit 2 with why it cannot be built."""
     params = parse_key_values(env_params, "--env-param")
     try:
-        return make_env(name, seed=env_seed, **params)
+        env: BanditEnv = make_env(name, seed=env_seed, **params)
+        return env
     except (TypeError, ValueError) as error:
         fail(f"cannot build environment {name!r}: {error}")
 

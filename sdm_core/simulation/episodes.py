@@ -49,16 +49,15 @@ import numpy as np
 
 from sdm_core import dp
 from sdm_core.dp import FloatArray, IntArray
-from sdm_core.envs.landing_mdp import LandingPageMDP, TabularModel
-from sdm_core.learner import DiscretePolicy, Transition
+from sdm_core.envs.landing_mdp import TabularModel
+from sdm_core.learner import Z_95, Decision, DiscretePolicy, Transition
 from sdm_core.policies import ALGORITHMS, make_policy
-from sdm_core.simulation.runner import Z_95, ProgressCallback, check_seeds, distinct_specs
+from sdm_core.simulation.loop import ProgressCallback, reporting, rollout, seed_streams
+from sdm_core.simulation.runner import check_seeds, distinct_specs
 from sdm_core.specs import ParamValue, PolicySpec, parse_policy_spec
 
 Setting = Literal["MAB", "CB", "SDM"]
 
-#: Sequential environments by name (the bandit ones are :data:`sdm_core.envs.ENVS`).
-SEQUENTIAL_ENVS: dict[str, Callable[[], LandingPageMDP]] = {"landing-mdp": LandingPageMDP}
 
 #: Hyperparameters for episodic tasks where a spec gives none. Q-learning: ``gamma = 1``, the
 #: undiscounted finite-horizon objective (Eq. 7); ``alpha_t = 1 / N(s, a)^0.8`` (Robbins-Monro,
@@ -139,14 +138,13 @@ class Learner:
         """The state id for Q-learning, ``e_s`` for a contextual bandit, nothing for a MAB."""
         return None if self.observations is None else self.observations[state]
 
-    def select(self, state: int, rng: np.random.Generator) -> int:
-        return self.policy.select(self.context(state), rng).arm
+    def select(self, state: int, rng: np.random.Generator) -> Decision:
+        return self.policy.select(self.context(state), rng)  # Algorithm 13, line 4: pi_b(s)
 
-    def update(self, state: int, action: int, reward: float, next_state: int | None) -> None:
-        """A full step (``None`` ends the episode); a bandit learns the reward alone."""
-        obs = self.context(state)
-        done = next_state is None
-        self.policy.learn(Transition(obs, action, reward, next_state, terminated=done))
+    def learn(self, step: Transition) -> None:
+        """A full step for a learner that bootstraps (line 5, Eq. 42); a bandit learns the
+        reward alone."""
+        self.policy.learn(dataclasses.replace(step, obs=self.context(step.obs)))
 
     def greedy_actions(self) -> IntArray:
         """The action the learned estimates rank first in every state, ties to the lowest."""
@@ -258,6 +256,29 @@ def build_learner(
         raise ValueError(f"policy {spec.label!r}: {error}") from None
 
 
+class Sessions:
+    """A tabular episodic environment for the loop: each step's regret is
+    ``V*(s) - Q*(s, a)``, from the exact model."""
+
+    streams = 1
+
+    def __init__(self, env: EpisodicEnv, model: TabularModel) -> None:
+        self.env = env
+        self.truncation_is_terminal = bool(getattr(env, "truncation_is_terminal", False))
+        V_star = dp.value_iteration(model.P, model.R, gamma=1.0).V
+        self.gap = V_star[:, None] - dp.q_values(model.P, model.R, V_star, 1.0)
+        self.state = 0
+
+    def reset(self) -> int:
+        self.state, _ = self.env.reset()
+        return self.state
+
+    def step(self, action: int) -> tuple[int, float, bool, bool, float]:
+        regret = float(self.gap[self.state, action])
+        self.state, reward, terminated, truncated, _ = self.env.step(action)
+        return self.state, reward, terminated, truncated, regret
+
+
 def run_episodes(
     env: EpisodicEnv,
     new_learner: LearnerFactory,
@@ -272,24 +293,29 @@ def run_episodes(
     check_episodes(episodes)
     seed_tuple = check_seeds(seeds)
     model = env.model()
+    sessions = Sessions(env, model)
     checkpoints = checkpoint_schedule(episodes, n_checkpoints)
     returns = np.empty((len(seed_tuple), episodes))
     values = np.empty((len(seed_tuple), len(checkpoints)))
     setting: Setting = "MAB"
+    report = reporting(progress, PROGRESS_EVERY, episodes)
     for i, seed in enumerate(seed_tuple):
-        env_rng, policy_rng = np.random.default_rng(seed).spawn(2)
+        (env_rng,), policy_rng = seed_streams(seed, Sessions.streams)
         env.np_random = env_rng
         learner = new_learner(policy_rng)
         setting = learner.setting
         values[i, 0] = greedy_value(model, learner.greedy_actions())
-        for c in range(1, len(checkpoints)):
-            for e in range(checkpoints[c - 1], checkpoints[c]):
-                returns[i, e] = _run_episode(env, learner, policy_rng)
-                if progress is not None and (e + 1) % PROGRESS_EVERY == 0:
-                    progress(PROGRESS_EVERY)
-            values[i, c] = greedy_value(model, learner.greedy_actions())
-        if progress is not None and episodes % PROGRESS_EVERY:
-            progress(episodes % PROGRESS_EVERY)
+        row = values[i]
+
+        def after_episode(done: int, learner: Learner = learner, row: FloatArray = row) -> None:
+            index = np.searchsorted(checkpoints, done)
+            if index < len(checkpoints) and checkpoints[index] == done:
+                row[index] = greedy_value(model, learner.greedy_actions())
+            if report is not None:
+                report(done)
+
+        steps = rollout(sessions, learner, episodes, policy_rng, after_episode)
+        returns[i] = steps.returns(episodes)
     return EpisodeCurves(
         label=label,
         setting=setting,
@@ -298,20 +324,6 @@ def run_episodes(
         checkpoints=checkpoints,
         greedy_value=values,
     )
-
-
-def _run_episode(env: EpisodicEnv, learner: Learner, rng: np.random.Generator) -> float:
-    """One episode from a new visitor to its end; its return ``sum_t r_t`` (Eq. 7)."""
-    state, _ = env.reset()
-    total, done = 0.0, False
-    while not done:
-        action = learner.select(state, rng)  # Algorithm 13, line 4: a = pi_b(s)
-        next_state, reward, terminated, truncated, _ = env.step(action)
-        done = terminated or truncated  # truncated too: the last step index has no successor
-        learner.update(state, action, reward, None if done else next_state)  # line 5, Eq. 42
-        total += reward
-        state = next_state
-    return total
 
 
 def simulate_episodes(

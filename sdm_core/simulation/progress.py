@@ -15,7 +15,7 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
-from sdm_core.simulation.runner import ProgressCallback
+from sdm_core.simulation.loop import ProgressCallback
 
 
 @contextmanager

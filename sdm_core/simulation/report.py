@@ -13,8 +13,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from sdm_core.dp import FloatArray
+from sdm_core.learner import Z_95
 from sdm_core.simulation.episodes import EpisodeCurves, References
-from sdm_core.simulation.runner import Z_95, RegretCurves
+from sdm_core.simulation.runner import RegretCurves
 
 
 def plot_regret(

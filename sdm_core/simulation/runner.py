@@ -34,30 +34,28 @@ import dataclasses
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Protocol
 
 import numpy as np
 
 from sdm_core.envs.base import BanditEnv, FloatArray
-from sdm_core.learner import Decision, DiscretePolicy, Transition
+from sdm_core.learner import Z_95, DiscretePolicy
 from sdm_core.policies import ALGORITHMS, make_policy
+from sdm_core.simulation.loop import (
+    Actor,
+    ProgressCallback,
+    Rounds,
+    reporting,
+    rollout,
+    seed_streams,
+)
 from sdm_core.specs import PolicySpec, parse_policy_spec
 
-#: The normal quantile of a two-sided 95% interval.
-Z_95 = 1.96
 #: Rounds between two progress reports (keeps the callback out of the per-round loop).
 PROGRESS_EVERY = 500
 
-ProgressCallback = Callable[[int], None]
-"""Called with the number of rounds just completed (summed over seeds and policies)."""
 
-
-class Policy(Protocol):
-    """What the runner needs of a policy: the ``select``/``learn`` pair of every learner."""
-
-    def select(self, context: FloatArray | None, rng: np.random.Generator) -> Decision: ...
-
-    def learn(self, transition: Transition) -> None: ...
+Policy = Actor
+"""What the runner needs of a policy: the ``select``/``learn`` pair of every learner."""
 
 
 PolicyFactory = Callable[[np.random.Generator], Policy]
@@ -177,44 +175,15 @@ def run_policy(
     regret = np.empty((len(seed_tuple), horizon))
     total_reward = np.empty(len(seed_tuple))
     for i, seed in enumerate(seed_tuple):
-        context_rng, reward_rng, policy_rng = np.random.default_rng(seed).spawn(3)
+        env_rngs, policy_rng = seed_streams(seed, Rounds.streams)
         policy = new_policy(policy_rng)
-        total_reward[i] = _run_one_seed(
-            env, policy, regret[i], context_rng, reward_rng, policy_rng, progress
-        )
-    np.cumsum(regret, axis=1, out=regret)  # Eq. 2: Regret(t) = sum of the per-round gaps
+        report = reporting(progress, PROGRESS_EVERY, horizon)
+        steps = rollout(Rounds(env, env_rngs), policy, horizon, policy_rng, report)
+        regret[i] = steps.cumulative_regret()  # Eq. 2: Regret(t) = sum of the per-round gaps
+        total_reward[i] = steps.reward.sum()
     return RegretCurves(
         label=label, seeds=seed_tuple, cumulative_regret=regret, total_reward=total_reward
     )
-
-
-def _run_one_seed(
-    env: BanditEnv,
-    policy: Policy,
-    gaps: FloatArray,
-    context_rng: np.random.Generator,
-    reward_rng: np.random.Generator,
-    policy_rng: np.random.Generator,
-    progress: ProgressCallback | None,
-) -> float:
-    """Fill ``gaps[t] = max_k mu(x_t, k) - mu(x_t, a_t)``; the total reward drawn."""
-    sample_context, expected_rewards = env.sample_context, env.expected_rewards
-    sample_reward, select, learn = env.sample_reward, policy.select, policy.learn
-    total_reward = 0.0
-    horizon = len(gaps)
-    for start in range(0, horizon, PROGRESS_EVERY):
-        stop = min(start + PROGRESS_EVERY, horizon)
-        for t in range(start, stop):
-            x = sample_context(context_rng)
-            mu = expected_rewards(x)
-            arm = select(x, policy_rng).arm
-            reward = sample_reward(x, arm, reward_rng)
-            learn(Transition(x, arm, reward))
-            gaps[t] = mu.max() - mu[arm]
-            total_reward += reward
-        if progress is not None:
-            progress(stop - start)
-    return total_reward
 
 
 def simulate(
