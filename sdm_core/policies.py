@@ -67,6 +67,12 @@ def register(name: str, target: str, family: Family = "online") -> None:
     entries.cache_clear()
 
 
+def unregister(name: str) -> None:
+    """Remove an algorithm added with :func:`register`."""
+    _added.pop(name, None)
+    entries.cache_clear()
+
+
 @cache
 def entries() -> dict[str, Entry]:
     """Every known algorithm by name: built-in, from entry points, then registered."""
