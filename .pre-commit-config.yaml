@@ -1,0 +1,21 @@
+# `pre-commit install` once (it comes with the [dev] extra): ruff then checks and formats each
+# commit. Local hooks run the ruff of the project's environment, so nothing is fetched.
+repos:
+  - repo: local
+    hooks:
+      - id: ruff-check
+        name: ruff check
+        entry: ruff check --fix
+        language: system
+        types: [python]
+      - id: ruff-format
+        name: ruff format
+        entry: ruff format
+        language: system
+        types: [python]
+      - id: mypy
+        name: mypy
+        entry: mypy
+        language: system
+        types: [python]
+        pass_filenames: false
