@@ -29,7 +29,13 @@ import numpy as np
 import pytest
 import redis
 
-from app.store.redis_store import POLICY_INDEX, PolicyKeys, RedisStore, load_script, unpack
+from app.store.redis_store import (
+    POLICY_INDEX,
+    PolicyKeys,
+    RedisStore,
+    load_script,
+    state_from_fields,
+)
 from loadtests.processes import free_port
 from sdm_core.bandits import LinUCB
 from tests.calls import decide, reward
@@ -527,6 +533,7 @@ def test_no_reward_is_lost_or_learned_twice_on_a_cluster(
             lin.update(x, k, event.learned)
             A_scale[k] += np.abs(np.outer(x, x))
             b_scale[k] += np.abs(event.learned * x)
+    learned = state_from_fields(model, {"A", "b"})
     for k in range(len(ARMS)):
-        assert_close(unpack(model[f"A:{k}".encode()], (D, D)), lin.A[k], A_scale[k], f"A_{k}")
-        assert_close(unpack(model[f"b:{k}".encode()], (D,)), lin.b[k], b_scale[k], f"b_{k}")
+        assert_close(learned["A"][k], lin.A[k], A_scale[k], f"A_{k}")
+        assert_close(learned["b"][k], lin.b[k], b_scale[k], f"b_{k}")
