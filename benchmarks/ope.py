@@ -143,6 +143,25 @@ def bootstrap_reference(contributions: FloatArray, seed: int = 0) -> tuple[float
     return float(low), float(high)
 
 
+def dr_pass_time(log: SyntheticLog, repeats: int) -> float:
+    """The fastest of ``repeats`` DR estimation passes, each timed inside one end-to-end call:
+    from the progress mark of the reward model's last chunk to the estimate (the solve of the
+    ridge model and the final pass). Timing the pass apart from the fit, not as the difference
+    of two separate timings, keeps it positive on a noisy machine."""
+    best, marks = math.inf, list[float]()
+    for _ in range(repeats):
+        marks.clear()
+        estimate_bandit(
+            log.source,
+            log.target,
+            ["dr"],
+            bootstrap=0,
+            progress=lambda _: marks.append(timeit.default_timer()),
+        )
+        best = min(best, timeit.default_timer() - marks[len(log.chunks) - 1])
+    return best
+
+
 def best_time(run: Callable[[], Any], repeats: int) -> float:
     """The fastest of ``repeats`` runs, in seconds."""
     return min(timeit.repeat(run, number=1, repeat=repeats))
@@ -177,6 +196,7 @@ def main() -> None:
     fit_time = best_time(lambda: fit_reward_model(log.source, "ridge", ridge=RIDGE), repeats)
     fit_reference = best_time(lambda: ridge_reference(log, fold), repeats)
     dr_time = best_time(lambda: sdm("dr"), repeats)
+    dr_pass = dr_pass_time(log, repeats)
     dr_formula = best_time(lambda: dr_reference(log, q), repeats)
     ips_time = best_time(lambda: sdm("ips"), repeats)
     contributions = log.pi[np.arange(n), log.a] / log.p * log.r
@@ -194,7 +214,7 @@ def main() -> None:
             best_time(lambda: sdm("snips"), repeats),
             "2x",
         ),
-        ("DR estimation pass", dr_formula, dr_time - fit_time, "2x"),
+        ("DR estimation pass", dr_formula, dr_pass, "2x"),
         ("DR end to end", fit_reference + dr_formula, dr_time, "2x"),
         ("ridge fit (cross-fitted)", fit_reference, fit_time, "-"),
         (
