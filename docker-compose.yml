@@ -1,5 +1,5 @@
 # sdm on one Docker host: Redis with an append-only file, API replicas behind an nginx load
-# balancer, and `sdm loadtest` under the "loadtest" profile (README: "Deploying with docker
+# balancer, and `sdm loadtest` under the "loadtest" profile (docs/deployment.md: "Docker
 # compose").
 #
 #   SDM_API_KEYS="admin:<key>,client:<key>" docker compose up -d --build

@@ -1,6 +1,6 @@
 """Library speed: LinUCB and UCB select+update against bare NumPy loops, measured in one run.
 
-DESIGN.md's bar: LinUCB (K=10, d=20) and UCB each within 1.5x of a bare NumPy reference loop
+docs/design.md's bar: LinUCB (K=10, d=20) and UCB each within 1.5x of a bare NumPy reference loop
 that computes the same decisions with no API around it. Prints the time per round of each and
 the ratio; the machine is noisy, so only the ratio is meaningful.
 

@@ -1,6 +1,6 @@
 """Offline evaluation speed: IPS, SNIPS and DR on 1,000,000 logged events against plain NumPy.
 
-DESIGN.md's bar: IPS/SNIPS/DR within 2x of a plain NumPy expression of the same formula, and
+docs/design.md's bar: IPS/SNIPS/DR within 2x of a plain NumPy expression of the same formula, and
 bootstrap confidence intervals in seconds (Open Bandit Pipeline resamples n of n events per
 replicate, 10,000 replicates by default). The log is synthetic: K=10 arms, d=20 context
 features, uniform logging, a stochastic (softmax) target whose probabilities are precomputed, in
