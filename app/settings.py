@@ -93,13 +93,13 @@ class Settings(BaseSettings):
         256,
         gt=0,
         description="Largest context dimension: a reward with a dense context costs Redis "
-        "O(d^2) work (see the README's limits).",
+        "O(d^2) work (see docs/deployment.md#limits).",
     )
     max_states: int = Field(
         5_000,
         gt=0,
         description="Most states of a qlearning policy: each process re-reads the table when "
-        "it moves (see the README's limits).",
+        "it moves (see docs/deployment.md#limits).",
     )
     max_model_numbers: int = Field(
         2**21,

@@ -53,7 +53,7 @@ def loadtest(
     qlearning), runs Locust headless with bandit visitors and Q-learning sessions of sdm_core's
     simulators, waits for the default rewards, and writes report.md, report.json and plots to
     --out. Exit code 1 when the check fails: the server's learned counts must equal what the
-    clients sent and were told. Needs locust (pip install 'sdm\\[loadtest]').
+    clients sent and were told. Needs locust (pip install '.\\[loadtest]' from the checkout).
     """
     try:  # the library never needs locust
         from loadtests.runner import LoadtestError, LoadtestOptions, run_loadtest
