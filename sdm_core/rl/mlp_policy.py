@@ -1,0 +1,349 @@
+"""A trained MLP policy in NumPy: its forward pass, its file format, and the decision API.
+
+A policy trained by :mod:`sdm_core.deep` is saved as a directory of two files, neither pickled:
+
+- ``policy.json``: the format version, the algorithm and environment it was trained with, the
+  observation encoding and action space (:mod:`sdm_core.rl.spaces`), the hidden layer sizes and
+  activation, the observation-normalization settings and the hyperparameters;
+- ``weights.npz``: the arrays ``actor.{i}.weight`` ``(out, in)`` and ``actor.{i}.bias`` of each
+  linear layer ``i``, ``log_std`` for a Gaussian head, ``critic.{i}.*`` for the value network,
+  and ``obs_mean`` / ``obs_var`` when observations are normalized.
+
+:func:`load_policy` reads it without torch and returns a :class:`CategoricalMLPPolicy` for
+discrete actions (a :class:`~sdm_core.learner.DiscretePolicy`: the service and offline
+evaluation take it as they take a bandit) or a :class:`GaussianMLPPolicy` for continuous ones.
+Both answer ``act(obs, rng, deterministic)``. Readers accept every format version up to
+:data:`FORMAT_VERSION` and ignore keys they do not know, so files load across versions.
+
+The forward pass ``x -> act(x W_1^T + b_1) -> ... -> x W_L^T + b_L`` runs in float32 like
+torch's, so it also acts during training rollouts on views of the torch parameters.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sdm_core.learner import (
+    BoolArray,
+    DiscretePolicy,
+    FloatArray,
+    IntArray,
+    batch_contexts,
+    eligible_masks,
+    sample_indices,
+)
+from sdm_core.rl.normalization import ObsNormalizer
+from sdm_core.rl.spaces import ActionSpec, Float32Array, ObsEncoding
+
+FORMAT = "sdm-mlp-policy"
+#: Version of the files :func:`save_policy` writes; 1 is the first.
+FORMAT_VERSION = 1
+POLICY_FILE, WEIGHTS_FILE = "policy.json", "weights.npz"
+
+ACTIVATIONS: dict[str, Callable[[Float32Array], Float32Array]] = {
+    "tanh": np.tanh,
+    "relu": lambda x: np.maximum(x, np.float32(0.0)),
+}
+LOG_SQRT_2PI = 0.5 * np.log(2.0 * np.pi)
+
+
+@dataclass
+class MLP:
+    """A multilayer perceptron's forward pass: linear layers with ``activation`` between them."""
+
+    weights: list[Float32Array]
+    biases: list[Float32Array]
+    activation: str = "tanh"
+
+    def __post_init__(self) -> None:
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
+        if len(self.weights) != len(self.biases) or not self.weights:
+            raise ValueError("an MLP needs one bias per weight matrix and at least one layer")
+        for i, (W, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            if W.ndim != 2 or b.shape != (W.shape[0],):
+                raise ValueError(f"layer {i}: weight {W.shape} and bias {b.shape} do not match")
+            if i and W.shape[1] != self.weights[i - 1].shape[0]:
+                raise ValueError(f"layer {i} takes {W.shape[1]} inputs, the previous gives more")
+        self._act = ACTIVATIONS[self.activation]
+
+    @classmethod
+    def zeros(cls, sizes: Sequence[int], activation: str = "tanh") -> MLP:
+        """An MLP of layer sizes ``[inputs, *hidden, outputs]`` with zero weights."""
+        pairs = list(zip(sizes[:-1], sizes[1:], strict=True))
+        return cls(
+            [np.zeros((o, i), dtype=np.float32) for i, o in pairs],
+            [np.zeros(o, dtype=np.float32) for _, o in pairs],
+            activation,
+        )
+
+    @property
+    def sizes(self) -> list[int]:
+        return [self.weights[0].shape[1], *(W.shape[0] for W in self.weights)]
+
+    def __call__(self, x: Float32Array) -> Float32Array:
+        last = len(self.weights) - 1
+        for i, (W, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = x @ W.T + b
+            if i < last:
+                x = self._act(x)
+        return x
+
+    def arrays(self, prefix: str) -> dict[str, Float32Array]:
+        """The layers as ``{prefix}.{i}.weight`` / ``.bias`` arrays."""
+        out: dict[str, Float32Array] = {}
+        for i, (W, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            out[f"{prefix}.{i}.weight"], out[f"{prefix}.{i}.bias"] = W, b
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays: Any, prefix: str, activation: str) -> MLP:
+        n_layers = sum(1 for key in arrays if key.startswith(f"{prefix}.") and key.endswith(".weight"))
+        return cls(
+            [np.asarray(arrays[f"{prefix}.{i}.weight"], dtype=np.float32) for i in range(n_layers)],
+            [np.asarray(arrays[f"{prefix}.{i}.bias"], dtype=np.float32) for i in range(n_layers)],
+            activation,
+        )
+
+
+def softmax(logits: FloatArray) -> FloatArray:
+    """Row-wise softmax of ``(n, K)`` logits in float64 (``-inf`` logits get probability 0)."""
+    z = logits - logits.max(axis=1, keepdims=True)
+    e = np.exp(z)
+    p: FloatArray = e / e.sum(axis=1, keepdims=True)
+    return p
+
+
+@dataclass(kw_only=True)
+class CategoricalMLPPolicy(DiscretePolicy):
+    """``pi(a | s) = softmax(MLP(normalize(encode(s))))_a``, a discrete policy of the notes' §4.
+
+    Parameters:
+        n_arms: number of actions.
+        observation: the :class:`~sdm_core.rl.spaces.ObsEncoding` as a dict.
+        hidden_sizes: sizes of the hidden layers.
+        activation: ``"tanh"`` or ``"relu"``.
+        obs_normalization: the :class:`~sdm_core.rl.normalization.ObsNormalizer` settings.
+        exploration: mixed with the uniform choice over eligible actions, as every policy.
+
+    The learned state is the actor's weights and the observation statistics.
+    """
+
+    algorithm: ClassVar[str] = "mlp_categorical"
+
+    observation: dict[str, Any]
+    hidden_sizes: list[int]
+    activation: str = "tanh"
+    obs_normalization: dict[str, Any] = field(
+        default_factory=lambda: {"enabled": False, "clip": 10.0, "epsilon": 1e-8}
+    )
+
+    encoding: ObsEncoding = field(init=False)
+    actor: MLP = field(init=False)
+    normalizer: ObsNormalizer = field(init=False)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.encoding = ObsEncoding.from_dict(self.observation)
+        self.actor = MLP.zeros([self.encoding.size, *self.hidden_sizes, self.n_arms], self.activation)
+        self.normalizer = ObsNormalizer.restore(self.encoding.size, self.obs_normalization, {})
+
+    # -- the decision API --------------------------------------------------------------------
+
+    def check_context(self, context: ArrayLike | None) -> FloatArray | None:
+        if context is None:
+            raise ValueError("an MLP policy needs the observation")
+        return np.asarray(context)
+
+    def policy_probabilities(self, context: FloatArray | None, mask: BoolArray | None) -> FloatArray:
+        x = self.encoding.encode_one(context)
+        return self._probabilities(x, None if mask is None else mask[None, :])[0]
+
+    def batch_probabilities(self, contexts: ArrayLike | None, eligible: ArrayLike) -> FloatArray:
+        """:meth:`probabilities` of ``n`` observations in one forward pass."""
+        masks = eligible_masks(eligible, self.n_arms)
+        obs = batch_contexts(contexts, len(masks))
+        if obs is None:
+            raise ValueError("an MLP policy needs the observation of every event")
+        return self.mix_exploration(self._probabilities(self.encoding.encode(obs), masks), masks)
+
+    def _probabilities(self, x: Float32Array, masks: BoolArray | None) -> FloatArray:
+        logits = self.actor(self.normalizer(x)).astype(np.float64)
+        if masks is not None:
+            logits = np.where(masks, logits, -np.inf)
+        return softmax(logits)
+
+    def act(
+        self, obs: ArrayLike, rng: np.random.Generator, deterministic: bool = False
+    ) -> IntArray:
+        """Actions for a batch of raw observations: drawn, or the most likely."""
+        x = self.normalizer(self.encoding.encode(obs))
+        return self.sample(x, rng, deterministic)[0]
+
+    def sample(
+        self, x: Float32Array, rng: np.random.Generator, deterministic: bool = False
+    ) -> tuple[IntArray, FloatArray]:
+        """Actions and their log-probabilities for network inputs ``x`` (already encoded and
+        normalized): the training rollouts' hot path."""
+        p = softmax(self.actor(x).astype(np.float64))
+        actions: IntArray = p.argmax(axis=1) if deterministic else sample_indices(p, rng.random(len(p)))
+        with np.errstate(divide="ignore"):
+            log_probs: FloatArray = np.log(p[np.arange(len(p)), actions])
+        return actions, log_probs
+
+    # -- state as JSON values ----------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "algorithm": self.algorithm,
+            "params": {
+                "n_arms": self.n_arms,
+                "exploration": self.exploration,
+                "observation": self.observation,
+                "hidden_sizes": list(self.hidden_sizes),
+                "activation": self.activation,
+                "obs_normalization": self.obs_normalization,
+            },
+            "state": {
+                key: value.tolist()
+                for key, value in {**self.actor.arrays("actor"), **self.normalizer.arrays()}.items()
+            },
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        actor = MLP.from_arrays(state, "actor", self.activation)
+        if actor.sizes != self.actor.sizes:
+            raise ValueError(f"actor layer sizes {actor.sizes}, expected {self.actor.sizes}")
+        self.actor = actor
+        self.normalizer = ObsNormalizer.restore(self.encoding.size, self.obs_normalization, state)
+
+
+@dataclass
+class GaussianMLPPolicy:
+    """``pi(a | s) = N(MLP(normalize(encode(s))), diag(exp(log_std))^2)`` for continuous actions."""
+
+    encoding: ObsEncoding
+    action_spec: ActionSpec
+    actor: MLP
+    log_std: Float32Array
+    normalizer: ObsNormalizer
+
+    def act(
+        self, obs: ArrayLike, rng: np.random.Generator, deterministic: bool = False
+    ) -> FloatArray:
+        """Actions for a batch of raw observations (unclipped; the env adapter clips)."""
+        x = self.normalizer(self.encoding.encode(obs))
+        return self.sample(x, rng, deterministic)[0]
+
+    def sample(
+        self, x: Float32Array, rng: np.random.Generator, deterministic: bool = False
+    ) -> tuple[FloatArray, FloatArray]:
+        mean = self.actor(x).astype(np.float64)
+        if deterministic:
+            return mean, np.full(len(mean), np.nan)
+        log_std = self.log_std.astype(np.float64)
+        noise = rng.standard_normal(mean.shape)
+        actions = mean + np.exp(log_std) * noise
+        log_probs: FloatArray = (-0.5 * noise**2 - log_std - LOG_SQRT_2PI).sum(axis=1)
+        return actions, log_probs
+
+
+MLPPolicy = CategoricalMLPPolicy | GaussianMLPPolicy
+
+
+def save_policy(
+    path: str | Path,
+    *,
+    algorithm: str,
+    env: str,
+    encoding: ObsEncoding,
+    action_spec: ActionSpec,
+    hidden_sizes: Sequence[int],
+    activation: str,
+    normalizer: ObsNormalizer,
+    arrays: dict[str, NDArray[Any]],
+    config: dict[str, Any],
+) -> Path:
+    """Write ``policy.json`` and ``weights.npz`` into the directory ``path``; return it.
+
+    ``arrays`` holds the actor's (and critic's) layers as :meth:`MLP.arrays` names them, and
+    ``log_std`` for a Gaussian head.
+    """
+    from sdm_core import __version__
+
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    description = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "sdm_version": __version__,
+        "algorithm": algorithm,
+        "env": env,
+        "observation": encoding.to_dict(),
+        "action": action_spec.to_dict(),
+        "hidden_sizes": list(hidden_sizes),
+        "activation": activation,
+        "obs_normalization": normalizer.to_dict(),
+        "config": config,
+    }
+    (path / POLICY_FILE).write_text(json.dumps(description, indent=2) + "\n")
+    with (path / WEIGHTS_FILE).open("wb") as file:
+        np.savez(file, **arrays, **normalizer.arrays())
+    return path
+
+
+def read_policy_files(path: str | Path) -> tuple[dict[str, Any], dict[str, NDArray[Any]]]:
+    """The description and the arrays of a saved policy directory, checked for format."""
+    path = Path(path)
+    try:
+        description = json.loads((path / POLICY_FILE).read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path} is not a saved policy: it has no {POLICY_FILE}") from None
+    if description.get("format") != FORMAT:
+        raise ValueError(f"{path / POLICY_FILE} is not an {FORMAT} file")
+    if int(description["format_version"]) > FORMAT_VERSION:
+        raise ValueError(
+            f"{path} is format version {description['format_version']}; this sdm reads up to "
+            f"{FORMAT_VERSION}: upgrade sdm"
+        )
+    with np.load(path / WEIGHTS_FILE, allow_pickle=False) as archive:
+        arrays = {key: archive[key] for key in archive.files}
+    return description, arrays
+
+
+def load_policy(path: str | Path, exploration: float = 0.0) -> MLPPolicy:
+    """The policy saved in directory ``path``, in NumPy (no torch needed).
+
+    Example:
+        >>> policy = load_policy("runs/ppo-cartpole/seed-0")            # doctest: +SKIP
+        >>> policy.act(obs, np.random.default_rng(0), deterministic=True)  # doctest: +SKIP
+    """
+    description, arrays = read_policy_files(path)
+    encoding = ObsEncoding.from_dict(description["observation"])
+    action_spec = ActionSpec.from_dict(description["action"])
+    activation = str(description["activation"])
+    if action_spec.discrete:
+        policy = CategoricalMLPPolicy(
+            n_arms=action_spec.n,
+            exploration=exploration,
+            observation=encoding.to_dict(),
+            hidden_sizes=[int(h) for h in description["hidden_sizes"]],
+            activation=activation,
+            obs_normalization=description["obs_normalization"],
+        )
+        policy.load_state(arrays)
+        return policy
+    return GaussianMLPPolicy(
+        encoding=encoding,
+        action_spec=action_spec,
+        actor=MLP.from_arrays(arrays, "actor", activation),
+        log_std=np.asarray(arrays["log_std"], dtype=np.float32),
+        normalizer=ObsNormalizer.restore(encoding.size, description["obs_normalization"], arrays),
+    )

@@ -1,0 +1,130 @@
+"""What a network sees and does: observations as flat float vectors, actions as a discrete index
+or a bounded vector, both described by plain JSON values so that a saved policy carries them.
+
+- ``Discrete(n)`` observations (state ids, as the landing-page MDP's) become one-hot vectors of
+  length ``n``; ``Box`` observations are flattened to ``float32``.
+- ``Discrete(n)`` actions are indices (a categorical head); ``Box`` actions are vectors (a
+  diagonal-Gaussian head), clipped to the bounds only when sent to the environment.
+
+Example:
+    >>> from gymnasium import spaces
+    >>> encoding = ObsEncoding.of(spaces.Discrete(3))
+    >>> encoding.encode(np.array([2, 0])).tolist()
+    [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]
+    >>> ObsEncoding.from_dict(encoding.to_dict()) == encoding
+    True
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import ArrayLike, NDArray
+
+Float32Array = NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class ObsEncoding:
+    """How raw observations become the network's ``(n, size)`` float32 input.
+
+    ``kind`` is ``"one_hot"`` (``n_states`` ids) or ``"box"`` (``shape``, flattened).
+    """
+
+    kind: str
+    size: int
+    shape: tuple[int, ...] = ()
+
+    @classmethod
+    def of(cls, space: spaces.Space[Any]) -> ObsEncoding:
+        if isinstance(space, spaces.Discrete):
+            return cls(kind="one_hot", size=int(space.n))
+        if isinstance(space, spaces.Box):
+            return cls(kind="box", size=int(np.prod(space.shape)), shape=tuple(space.shape))
+        raise ValueError(
+            f"observations must be Discrete or Box for these networks, got {type(space).__name__}"
+        )
+
+    def encode(self, obs: ArrayLike) -> Float32Array:
+        """A batch of raw observations as ``(n, size)`` float32 rows."""
+        array = np.asarray(obs)
+        if self.kind == "one_hot":
+            ids = array.reshape(-1)
+            if not np.issubdtype(ids.dtype, np.integer) or (
+                ids.size and (ids.min() < 0 or ids.max() >= self.size)
+            ):
+                raise ValueError(f"observations must be state ids in [0, {self.size})")
+            encoded = np.zeros((len(ids), self.size), dtype=np.float32)
+            encoded[np.arange(len(ids)), ids] = 1.0
+            return encoded
+        rows = np.array(array, dtype=np.float32).reshape(-1, self.size)  # a copy: vector envs
+        # may hand out their own buffer, which their next step overwrites
+        if rows.size and not np.isfinite(rows).all():
+            raise ValueError("observations must contain only finite numbers")
+        return rows
+
+    def encode_one(self, obs: ArrayLike) -> Float32Array:
+        """One raw observation as a ``(1, size)`` row, checking its shape."""
+        array = np.asarray(obs)
+        expected = () if self.kind == "one_hot" else self.shape
+        if array.shape != expected:
+            raise ValueError(f"an observation must have shape {expected}, got {array.shape}")
+        return self.encode(array)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "size": self.size, "shape": list(self.shape)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ObsEncoding:
+        return cls(kind=str(data["kind"]), size=int(data["size"]), shape=tuple(data["shape"]))
+
+
+@dataclass(frozen=True)
+class ActionSpec:
+    """``"discrete"`` with ``n`` actions, or ``"box"`` with per-dimension ``low`` and ``high``."""
+
+    kind: str
+    n: int
+    low: tuple[float, ...] = ()
+    high: tuple[float, ...] = ()
+
+    @classmethod
+    def of(cls, space: spaces.Space[Any]) -> ActionSpec:
+        if isinstance(space, spaces.Discrete):
+            return cls(kind="discrete", n=int(space.n))
+        if isinstance(space, spaces.Box) and len(space.shape) == 1:
+            return cls(
+                kind="box",
+                n=int(space.shape[0]),
+                low=tuple(float(x) for x in space.low),
+                high=tuple(float(x) for x in space.high),
+            )
+        raise ValueError(
+            f"actions must be Discrete or a 1-d Box for these policies, got {space!r}"
+        )
+
+    @property
+    def discrete(self) -> bool:
+        return self.kind == "discrete"
+
+    def to_env(self, actions: NDArray[Any]) -> NDArray[Any]:
+        """Actions as the environment takes them: continuous ones clipped to the bounds."""
+        if self.discrete:
+            return actions
+        clipped: NDArray[Any] = np.clip(actions, self.low, self.high)
+        return clipped
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "n": self.n, "low": list(self.low), "high": list(self.high)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ActionSpec:
+        return cls(
+            kind=str(data["kind"]),
+            n=int(data["n"]),
+            low=tuple(float(x) for x in data["low"]),
+            high=tuple(float(x) for x in data["high"]),
+        )
