@@ -1,0 +1,158 @@
+"""Policy gradients against Stable-Baselines3 2.9.2 / sb3-contrib in the same run (issue 15).
+
+For PPO, A2C and TRPO on CartPole-v1 with rl-baselines3-zoo's settings, trains this project's
+implementation and SB3's with the same hyperparameters and the same step budget, one torch
+thread each, alternating libraries seed by seed so that both see the same machine load. Each
+trained policy is evaluated on the same 20 deterministic episodes. Prints, per algorithm and
+library, the mean evaluation return, wall-clock, env steps/s, and the ratio of our wall-clock to
+SB3's (the bar: at most 0.5 with at least SB3's return).
+
+Needs the benchmark extra: ``pip install -e '.[deep,bench]'``. Run::
+
+    .venv/bin/python benchmarks/rl.py                      # PPO, A2C, TRPO, 1 seed each
+    .venv/bin/python benchmarks/rl.py --algo ppo --seeds 3 --json rl.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium
+import numpy as np
+import torch
+
+from sdm_core.deep import a2c, ppo, trpo
+from sdm_core.rl.evaluation import evaluate, summarize
+
+ENV = "CartPole-v1"
+STEPS = 100_000
+EVAL_EPISODES, EVAL_SEED = 20, 10_000
+
+
+def ours(algorithm: str) -> tuple[Callable[..., Any], Any]:
+    """This project's train function and config with the zoo's CartPole-v1 settings."""
+    if algorithm == "ppo":
+        return ppo.train, ppo.Config(
+            n_envs=8, n_steps=32, batch_size=256, gae_lambda=0.8, gamma=0.98, n_epochs=20,
+            ent_coef=0.0, learning_rate=1e-3, anneal_lr=True, clip_range=0.2,
+            anneal_clip_range=True,
+        )
+    if algorithm == "a2c":
+        return a2c.train, a2c.Config(n_envs=8, ent_coef=0.0)
+    return trpo.train, trpo.Config(
+        n_envs=2, n_steps=512, critic_batch_size=512, cg_damping=1e-3, gae_lambda=0.98,
+        gamma=0.99, critic_learning_rate=1e-3, critic_epochs=20,
+    )
+
+
+def sb3(algorithm: str, seed: int) -> Any:
+    """SB3's model with the same settings (zoo hyperparams/{ppo,a2c,trpo}.yml, CartPole-v1)."""
+    from sb3_contrib import TRPO
+    from stable_baselines3 import A2C, PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    if algorithm == "ppo":
+        return PPO(
+            "MlpPolicy", make_vec_env(ENV, n_envs=8, seed=seed), n_steps=32, batch_size=256,
+            gae_lambda=0.8, gamma=0.98, n_epochs=20, ent_coef=0.0,
+            learning_rate=lambda progress: 1e-3 * progress,
+            clip_range=lambda progress: 0.2 * progress, seed=seed, device="cpu",
+        )
+    if algorithm == "a2c":
+        return A2C("MlpPolicy", make_vec_env(ENV, n_envs=8, seed=seed), ent_coef=0.0,
+                   seed=seed, device="cpu")
+    return TRPO(
+        "MlpPolicy", make_vec_env(ENV, n_envs=2, seed=seed), n_steps=512, batch_size=512,
+        cg_damping=1e-3, gae_lambda=0.98, gamma=0.99, learning_rate=1e-3,
+        n_critic_updates=20, seed=seed, device="cpu",
+    )
+
+
+def evaluate_sb3(model: Any) -> float:
+    """Mean return of SB3's deterministic policy on the evaluation episodes."""
+    returns = []
+    for episode in range(EVAL_EPISODES):
+        env = gymnasium.make(ENV)
+        obs, _ = env.reset(seed=EVAL_SEED + episode)
+        total, done = 0.0, False
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, reward, terminated, truncated, _ = env.step(int(action))
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    return float(np.mean(returns))
+
+
+@dataclass
+class Measure:
+    library: str
+    algorithm: str
+    seed: int
+    seconds: float
+    evaluation: float
+
+    @property
+    def steps_per_second(self) -> float:
+        return STEPS / self.seconds
+
+
+def measure(algorithm: str, seed: int) -> tuple[Measure, Measure]:
+    model = sb3(algorithm, seed)
+    started = time.perf_counter()
+    model.learn(STEPS)
+    theirs = Measure("sb3", algorithm, seed, time.perf_counter() - started, evaluate_sb3(model))
+    train, config = ours(algorithm)
+    started = time.perf_counter()
+    result = train(ENV, config, steps=STEPS, seed=seed)
+    seconds = time.perf_counter() - started
+    score = evaluate(result.policy, ENV, n_episodes=EVAL_EPISODES, seed=EVAL_SEED).mean
+    return Measure("sdm", algorithm, seed, seconds, score), theirs
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--algo", action="append", choices=["ppo", "a2c", "trpo"])
+    parser.add_argument("--seeds", type=int, default=1)
+    parser.add_argument("--json", help="write the measurements to this JSON file")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    rows: list[Measure] = []
+    for algorithm in args.algo or ["ppo", "a2c", "trpo"]:
+        for seed in range(args.seeds):
+            mine, theirs = measure(algorithm, seed)
+            rows += [mine, theirs]
+            print(
+                f"{algorithm} seed {seed}: sdm {mine.seconds:6.1f} s return {mine.evaluation:6.1f}"
+                f" | sb3 {theirs.seconds:6.1f} s return {theirs.evaluation:6.1f}"
+                f" | time ratio {mine.seconds / theirs.seconds:.2f}",
+                flush=True,
+            )
+    print(f"\n{ENV}, {STEPS} steps, {EVAL_EPISODES} evaluation episodes per policy, 1 torch thread")
+    print(f"{'algo':5} {'lib':4} {'return':>16} {'seconds':>8} {'steps/s':>8} {'ratio':>6}")
+    for algorithm in dict.fromkeys(row.algorithm for row in rows):
+        by_library = {
+            library: [row for row in rows if row.algorithm == algorithm and row.library == library]
+            for library in ("sdm", "sb3")
+        }
+        sb3_seconds = float(np.mean([row.seconds for row in by_library["sb3"]]))
+        for library, measures in by_library.items():
+            score = summarize(np.array([row.evaluation for row in measures]))
+            seconds = float(np.mean([row.seconds for row in measures]))
+            ratio = seconds / sb3_seconds
+            print(
+                f"{algorithm:5} {library:4} {score.mean:8.1f} +/- {score.half_width:5.1f}"
+                f" {seconds:8.1f} {STEPS / seconds:8.0f} {ratio:6.2f}"
+            )
+    if args.json:
+        with open(args.json, "w") as file:
+            json.dump([row.__dict__ for row in rows], file, indent=2)
+
+
+if __name__ == "__main__":
+    main()
