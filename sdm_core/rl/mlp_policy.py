@@ -16,7 +16,9 @@ Both answer ``act(obs, rng, deterministic)``. Readers accept every format versio
 :data:`FORMAT_VERSION` and ignore keys they do not know, so files load across versions.
 
 The forward pass ``x -> act(x W_1^T + b_1) -> ... -> x W_L^T + b_L`` runs in float32 like
-torch's, so it also acts during training rollouts on views of the torch parameters.
+torch's, so it also acts during training rollouts on views of the torch parameters; the decision
+API (``probabilities``, ``batch_probabilities``) runs it in float64, so a row's probabilities do
+not depend on the batch it came in.
 """
 
 from __future__ import annotations
@@ -175,7 +177,8 @@ class CategoricalMLPPolicy(DiscretePolicy):
         return self.mix_exploration(self._probabilities(self.encoding.encode(obs), masks), masks)
 
     def _probabilities(self, x: Float32Array, masks: BoolArray | None) -> FloatArray:
-        logits = self.actor(self.normalizer(x)).astype(np.float64)
+        # In float64, so one row alone and the same row in a batch give the same numbers.
+        logits = self.actor(self.normalizer(x).astype(np.float64))
         if masks is not None:
             logits = np.where(masks, logits, -np.inf)
         return softmax(logits)

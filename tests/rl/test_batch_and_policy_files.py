@@ -129,15 +129,25 @@ def test_sdm_core_the_rl_core_and_the_service_work_without_torch(tmp_path: Path)
     app still import and run."""
     path = small_policy(tmp_path)
     code = f"""
-import sys
-sys.modules["torch"] = None  # any import of torch now raises ImportError
+import importlib.abc, sys
+
+class NoTorch(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name.partition(".")[0] == "torch":
+            raise ModuleNotFoundError("No module named " + name, name=name)
+
+sys.meta_path.insert(0, NoTorch())  # any import of torch now fails, as where it is missing
 import sdm_core, sdm_core.rl.batch, sdm_core.rl.returns, sdm_core.rl.rollout
 import sdm_core.rl.vec_env, sdm_core.rl.evaluation, sdm_core.rl.algorithms, sdm_core.rl.cli
 from sdm_core.rl.mlp_policy import load_policy
 policy = load_policy({str(path)!r})
 assert abs(policy.probabilities(1).sum() - 1) < 1e-9
 import app.main
-assert "torch" not in [m for m in sys.modules if sys.modules[m] is not None]
+assert "torch" not in sys.modules
+try:
+    sdm_core.rl.algorithms.load("ppo")
+except ImportError as error:
+    assert "sdm[deep]" in str(error), error
 print("ok")
 """
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
