@@ -190,7 +190,7 @@ def fit_critic(
             optimizer.zero_grad(set_to_none=True)
             loss.backward()  # type: ignore[no-untyped-call]
             optimizer.step()
-    return float(loss)
+    return float(loss.detach())
 
 
 @dataclass
