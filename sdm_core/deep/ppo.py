@@ -111,12 +111,12 @@ def _train(
         advantages = buffer.advantages(config.gamma, config.gae_lambda)
         obs = torch.from_numpy(buffer.flat(buffer.obs))
         actions = as_tensor(buffer.flat(buffer.actions))
-        old_log_prob = as_tensor(buffer.flat(buffer.log_probs))
         old_values = as_tensor(buffer.flat(buffer.values))
         A_all = as_tensor(buffer.flat(advantages))
         returns = A_all + old_values
         with torch.no_grad():
             old_out = actor(obs)
+            old_log_prob = actor.log_prob(old_out, actions)
             old_log_std = actor.log_std.detach().clone()
 
         # 2. n_epochs passes of minibatch steps on the surrogate objective.

@@ -39,7 +39,6 @@ from sdm_core.learner import (
     IntArray,
     batch_contexts,
     eligible_masks,
-    sample_indices,
 )
 from sdm_core.rl.normalization import ObsNormalizer
 from sdm_core.rl.spaces import ActionSpec, Float32Array, ObsEncoding
@@ -53,7 +52,6 @@ ACTIVATIONS: dict[str, Callable[[Float32Array], Float32Array]] = {
     "tanh": np.tanh,
     "relu": lambda x: np.maximum(x, np.float32(0.0)),
 }
-LOG_SQRT_2PI = 0.5 * np.log(2.0 * np.pi)
 
 
 @dataclass
@@ -155,7 +153,7 @@ class CategoricalMLPPolicy(DiscretePolicy):
         super().__post_init__()
         self.encoding = ObsEncoding.from_dict(self.observation)
         self.actor = MLP.zeros([self.encoding.size, *self.hidden_sizes, self.n_arms], self.activation)
-        self.normalizer = ObsNormalizer.restore(self.encoding.size, self.obs_normalization, {})
+        self.normalizer = ObsNormalizer.from_settings(self.encoding.size, self.obs_normalization)
 
     # -- the decision API --------------------------------------------------------------------
 
@@ -187,19 +185,19 @@ class CategoricalMLPPolicy(DiscretePolicy):
         self, obs: ArrayLike, rng: np.random.Generator, deterministic: bool = False
     ) -> IntArray:
         """Actions for a batch of raw observations: drawn, or the most likely."""
-        x = self.normalizer(self.encoding.encode(obs))
-        return self.sample(x, rng, deterministic)[0]
+        return self.sample(self.normalizer(self.encoding.encode(obs)), rng, deterministic)
 
     def sample(
         self, x: Float32Array, rng: np.random.Generator, deterministic: bool = False
-    ) -> tuple[IntArray, FloatArray]:
-        """Actions and their log-probabilities for network inputs ``x`` (already encoded and
-        normalized): the training rollouts' hot path."""
-        p = softmax(self.actor(x).astype(np.float64))
-        actions: IntArray = p.argmax(axis=1) if deterministic else sample_indices(p, rng.random(len(p)))
-        with np.errstate(divide="ignore"):
-            log_probs: FloatArray = np.log(p[np.arange(len(p)), actions])
-        return actions, log_probs
+    ) -> IntArray:
+        """Actions for network inputs ``x`` (already encoded and normalized), the training
+        rollouts' hot path: ``argmax(logits + Gumbel noise)`` is a draw from the softmax in three
+        array operations (Gumbel 1954; the Gumbel-max trick)."""
+        logits = self.actor(x)
+        if not deterministic:
+            logits = logits + rng.gumbel(size=logits.shape)
+        actions: IntArray = logits.argmax(axis=1)
+        return actions
 
     # -- state as JSON values ----------------------------------------------------------------
 
@@ -242,20 +240,18 @@ class GaussianMLPPolicy:
         self, obs: ArrayLike, rng: np.random.Generator, deterministic: bool = False
     ) -> FloatArray:
         """Actions for a batch of raw observations (unclipped; the env adapter clips)."""
-        x = self.normalizer(self.encoding.encode(obs))
-        return self.sample(x, rng, deterministic)[0]
+        return self.sample(self.normalizer(self.encoding.encode(obs)), rng, deterministic)
 
     def sample(
         self, x: Float32Array, rng: np.random.Generator, deterministic: bool = False
-    ) -> tuple[FloatArray, FloatArray]:
+    ) -> FloatArray:
+        """Actions ``mean + std * noise`` for network inputs ``x``; the mean if deterministic."""
         mean = self.actor(x).astype(np.float64)
         if deterministic:
-            return mean, np.full(len(mean), np.nan)
-        log_std = self.log_std.astype(np.float64)
-        noise = rng.standard_normal(mean.shape)
-        actions = mean + np.exp(log_std) * noise
-        log_probs: FloatArray = (-0.5 * noise**2 - log_std - LOG_SQRT_2PI).sum(axis=1)
-        return actions, log_probs
+            return mean
+        noise: FloatArray = rng.standard_normal(mean.shape)
+        actions: FloatArray = mean + np.exp(self.log_std.astype(np.float64)) * noise
+        return actions
 
 
 MLPPolicy = CategoricalMLPPolicy | GaussianMLPPolicy

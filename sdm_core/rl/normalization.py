@@ -87,16 +87,23 @@ class ObsNormalizer:
         return {"obs_mean": self.stats.mean, "obs_var": self.stats.var}
 
     @classmethod
-    def restore(
-        cls, size: int, settings: dict[str, Any], arrays: dict[str, FloatArray]
-    ) -> ObsNormalizer:
-        normalizer = cls(
+    def from_settings(cls, size: int, settings: dict[str, Any]) -> ObsNormalizer:
+        """A normalizer with the settings of :meth:`to_dict` and fresh statistics."""
+        return cls(
             size=size,
             enabled=bool(settings["enabled"]),
             clip=float(settings["clip"]),
             epsilon=float(settings["epsilon"]),
         )
+
+    @classmethod
+    def restore(cls, size: int, settings: dict[str, Any], arrays: Any) -> ObsNormalizer:
+        """A normalizer with the settings of :meth:`to_dict` and the statistics of
+        :meth:`arrays`."""
+        normalizer = cls.from_settings(size, settings)
         if normalizer.enabled:
+            if "obs_mean" not in arrays or "obs_var" not in arrays:
+                raise ValueError("observations are normalized but obs_mean/obs_var are missing")
             normalizer.stats.mean = np.asarray(arrays["obs_mean"], dtype=np.float64)
             normalizer.stats.var = np.asarray(arrays["obs_var"], dtype=np.float64)
         return normalizer

@@ -28,13 +28,14 @@ from sdm_core.rl.vec_env import VecEnv
 
 
 class Actor(Protocol):
-    """What acts in a rollout: draws actions and their log-probabilities for network inputs."""
+    """What acts in a rollout: draws actions for network inputs (log-probabilities are the
+    learner's business, computed in one batch after the rollout)."""
 
     normalizer: ObsNormalizer
 
     def sample(
         self, x: Float32Array, rng: np.random.Generator, deterministic: bool = False
-    ) -> tuple[NDArray[Any], FloatArray]: ...
+    ) -> NDArray[Any]: ...
 
 
 Critic = Callable[[Float32Array], Float32Array]
@@ -51,7 +52,6 @@ class RolloutBuffer:
     action_dtype: type[np.generic]
     obs: Float32Array = field(init=False)
     actions: NDArray[Any] = field(init=False)
-    log_probs: FloatArray = field(init=False)
     rewards: FloatArray = field(init=False)
     values: FloatArray = field(init=False)
     next_values: FloatArray = field(init=False)
@@ -62,7 +62,7 @@ class RolloutBuffer:
         T, N = self.n_steps, self.n_envs
         self.obs = np.zeros((T, N, self.obs_size), dtype=np.float32)
         self.actions = np.zeros((T, N, *self.action_shape), dtype=self.action_dtype)
-        self.log_probs, self.rewards = np.zeros((T, N)), np.zeros((T, N))
+        self.rewards = np.zeros((T, N))
         self.values, self.next_values = np.zeros((T, N)), np.zeros((T, N))
         self.terminated = np.zeros((T, N), dtype=bool)
         self.truncated = np.zeros((T, N), dtype=bool)
@@ -102,6 +102,8 @@ class EpisodeLog:
     def record(self, rewards: FloatArray, dones: BoolArray, env_steps: int) -> None:
         self.running_return += rewards
         self.running_length += 1
+        if not dones.any():
+            return
         for i in np.flatnonzero(dones):
             self.steps.append(env_steps)
             self.returns.append(float(self.running_return[i]))
@@ -144,10 +146,9 @@ class Rollout:
         normalize.update(self.obs)
         x = normalize(self.obs)
         for t in range(buffer.n_steps):
-            actions, log_probs = actor.sample(x, self.rng)
+            actions = actor.sample(x, self.rng)
             buffer.obs[t] = x
             buffer.actions[t] = actions
-            buffer.log_probs[t] = log_probs
             buffer.values[t] = critic(x)[:, 0]
             step = self.envs.step(actions)
             self.env_steps += self.envs.num_envs
@@ -159,12 +160,12 @@ class Rollout:
                 buffer.next_values[t, rows] = critic(normalize(step.final_obs[rows]))[:, 0]
             normalize.update(step.obs)
             x = normalize(step.obs)
-            if t > 0:
-                going_on = ~(buffer.terminated[t - 1] | buffer.truncated[t - 1])
-                buffer.next_values[t - 1, going_on] = buffer.values[t, going_on]
-        going_on = ~(buffer.terminated[-1] | buffer.truncated[-1])
-        buffer.next_values[-1, going_on] = critic(x)[going_on, 0]
         self.obs = step.obs
+        # Where the episode goes on, V(s_{t+1}) is the next row's V(s_t) (or, after the last
+        # row, V of the observation the next rollout starts from).
+        going_on = ~(buffer.terminated | buffer.truncated)
+        following = np.concatenate([buffer.values[1:], critic(x)[None, :, 0]])
+        buffer.next_values[going_on] = following[going_on]
 
 
 def collect_episodes(
@@ -192,7 +193,7 @@ def collect_episodes(
     finished = np.zeros(N, dtype=np.int64)
     obs = envs.reset(seed=seed)
     while (finished < quota).any():
-        actions, _ = actor.sample(actor.normalizer(obs), rng, deterministic)
+        actions = actor.sample(actor.normalizer(obs), rng, deterministic)
         step = envs.step(actions)
         for i in np.flatnonzero(finished < quota):
             steps[i].append(

@@ -48,21 +48,22 @@ class ObsEncoding:
             f"observations must be Discrete or Box for these networks, got {type(space).__name__}"
         )
 
-    def encode(self, obs: ArrayLike) -> Float32Array:
-        """A batch of raw observations as ``(n, size)`` float32 rows."""
+    def encode(self, obs: ArrayLike, check: bool = True) -> Float32Array:
+        """A batch of raw observations as ``(n, size)`` float32 rows; ``check=False`` skips the
+        validation (observations straight from an environment, in the rollout's hot path)."""
         array = np.asarray(obs)
         if self.kind == "one_hot":
             ids = array.reshape(-1)
-            if not np.issubdtype(ids.dtype, np.integer) or (
+            if check and (not np.issubdtype(ids.dtype, np.integer) or (
                 ids.size and (ids.min() < 0 or ids.max() >= self.size)
-            ):
+            )):
                 raise ValueError(f"observations must be state ids in [0, {self.size})")
             encoded = np.zeros((len(ids), self.size), dtype=np.float32)
             encoded[np.arange(len(ids)), ids] = 1.0
             return encoded
         rows = np.array(array, dtype=np.float32).reshape(-1, self.size)  # a copy: vector envs
         # may hand out their own buffer, which their next step overwrites
-        if rows.size and not np.isfinite(rows).all():
+        if check and rows.size and not np.isfinite(rows).all():
             raise ValueError("observations must contain only finite numbers")
         return rows
 

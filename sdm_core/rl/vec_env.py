@@ -102,22 +102,19 @@ class VecEnv:
         obs, rewards, terminated, truncated, info = self.env.step(
             self.action_spec.to_env(actions)
         )
-        done = np.logical_or(terminated, truncated)
-        encoded = self.obs_encoding.encode(obs)
+        done = terminated | truncated
+        encoded = self.obs_encoding.encode(obs, check=False)
         final_obs = encoded
         if done.any():
             if self.mode == AutoresetMode.SAME_STEP:
                 final_obs = encoded.copy()
                 for i in np.flatnonzero(info["_final_obs"]):
-                    final_obs[i] = self.obs_encoding.encode(info["final_obs"][i])[0]
+                    final_obs[i] = self.obs_encoding.encode(info["final_obs"][i], check=False)[0]
             else:  # the observations are the final ones: reset those sub-environments now
                 reset_obs, _ = self.env.reset(options={"reset_mask": done})
-                encoded = self.obs_encoding.encode(reset_obs)
+                encoded = self.obs_encoding.encode(reset_obs, check=False)
         return VecStep(
-            obs=encoded,
-            rewards=np.asarray(rewards, dtype=np.float64),
-            terminated=np.asarray(terminated, dtype=bool),
-            truncated=np.asarray(truncated, dtype=bool),
+            obs=encoded, rewards=rewards, terminated=terminated, truncated=truncated,
             final_obs=final_obs,
         )
 

@@ -88,8 +88,8 @@ def test_truncated_episodes_bootstrap_from_the_final_observation_terminal_ones_d
 
         def sample(
             self, x: np.ndarray, rng: np.random.Generator, deterministic: bool = False
-        ) -> tuple[np.ndarray, np.ndarray]:
-            return rng.integers(2, size=len(x)), np.full(len(x), np.log(0.5))
+        ) -> np.ndarray:
+            return rng.integers(2, size=len(x))
 
     rollout.collect(buffer, Uniform(), lambda x: np.full((len(x), 1), 10.0, dtype=np.float32))
     assert buffer.truncated.sum() == 6 and not buffer.terminated.any()  # limits at 10, 20, 30
