@@ -38,15 +38,29 @@ def ours(algorithm: str) -> tuple[Callable[..., Any], Any]:
     """This project's train function and config with the zoo's CartPole-v1 settings."""
     if algorithm == "ppo":
         return ppo.train, ppo.Config(
-            n_envs=8, n_steps=32, batch_size=256, gae_lambda=0.8, gamma=0.98, n_epochs=20,
-            ent_coef=0.0, learning_rate=1e-3, anneal_lr=True, clip_range=0.2,
+            n_envs=8,
+            n_steps=32,
+            batch_size=256,
+            gae_lambda=0.8,
+            gamma=0.98,
+            n_epochs=20,
+            ent_coef=0.0,
+            learning_rate=1e-3,
+            anneal_lr=True,
+            clip_range=0.2,
             anneal_clip_range=True,
         )
     if algorithm == "a2c":
         return a2c.train, a2c.Config(n_envs=8, ent_coef=0.0)
     return trpo.train, trpo.Config(
-        n_envs=2, n_steps=512, critic_batch_size=512, cg_damping=1e-3, gae_lambda=0.98,
-        gamma=0.99, critic_learning_rate=1e-3, critic_epochs=20,
+        n_envs=2,
+        n_steps=512,
+        critic_batch_size=512,
+        cg_damping=1e-3,
+        gae_lambda=0.98,
+        gamma=0.99,
+        critic_learning_rate=1e-3,
+        critic_epochs=20,
     )
 
 
@@ -58,18 +72,39 @@ def sb3(algorithm: str, seed: int) -> Any:
 
     if algorithm == "ppo":
         return PPO(
-            "MlpPolicy", make_vec_env(ENV, n_envs=8, seed=seed), n_steps=32, batch_size=256,
-            gae_lambda=0.8, gamma=0.98, n_epochs=20, ent_coef=0.0,
+            "MlpPolicy",
+            make_vec_env(ENV, n_envs=8, seed=seed),
+            n_steps=32,
+            batch_size=256,
+            gae_lambda=0.8,
+            gamma=0.98,
+            n_epochs=20,
+            ent_coef=0.0,
             learning_rate=lambda progress: 1e-3 * progress,
-            clip_range=lambda progress: 0.2 * progress, seed=seed, device="cpu",
+            clip_range=lambda progress: 0.2 * progress,
+            seed=seed,
+            device="cpu",
         )
     if algorithm == "a2c":
-        return A2C("MlpPolicy", make_vec_env(ENV, n_envs=8, seed=seed), ent_coef=0.0,
-                   seed=seed, device="cpu")
+        return A2C(
+            "MlpPolicy",
+            make_vec_env(ENV, n_envs=8, seed=seed),
+            ent_coef=0.0,
+            seed=seed,
+            device="cpu",
+        )
     return TRPO(
-        "MlpPolicy", make_vec_env(ENV, n_envs=2, seed=seed), n_steps=512, batch_size=512,
-        cg_damping=1e-3, gae_lambda=0.98, gamma=0.99, learning_rate=1e-3,
-        n_critic_updates=20, seed=seed, device="cpu",
+        "MlpPolicy",
+        make_vec_env(ENV, n_envs=2, seed=seed),
+        n_steps=512,
+        batch_size=512,
+        cg_damping=1e-3,
+        gae_lambda=0.98,
+        gamma=0.99,
+        learning_rate=1e-3,
+        n_critic_updates=20,
+        seed=seed,
+        device="cpu",
     )
 
 

@@ -104,7 +104,7 @@ def _train(
         entropy = actor.entropy(out).mean()
         loss = -policy_gain + config.vf_coef * value_loss - config.ent_coef * entropy
         optimizer.zero_grad(set_to_none=True)
-        loss.backward()  # type: ignore[no-untyped-call]
+        loss.backward()
         if config.max_grad_norm is not None:
             torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)
         optimizer.step()

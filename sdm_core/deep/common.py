@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 from torch import nn
 
@@ -133,7 +134,9 @@ def start(env: EnvSource, config: Any, seed: int, n_envs: int, n_steps: int) -> 
         code.log_std_init,
     )
     value = critic(envs.obs_encoding, code.hidden_sizes, code.activation, code.ortho_init)
-    normalizer = ObsNormalizer(envs.obs_encoding.size, enabled=code.normalize_obs, clip=code.clip_obs)
+    normalizer = ObsNormalizer(
+        envs.obs_encoding.size, enabled=code.normalize_obs, clip=code.clip_obs
+    )
     scaler = RewardScaler(
         n_envs, getattr(config, "gamma", 0.99), enabled=code.scale_rewards, clip=code.clip_reward
     )
@@ -188,7 +191,7 @@ def fit_critic(
             rows = order[start_row : start_row + batch_size]
             loss = (value(obs[rows])[:, 0] - returns[rows]).pow(2).mean()
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()  # type: ignore[no-untyped-call]
+            loss.backward()
             optimizer.step()
     return float(loss.detach())
 
@@ -237,13 +240,17 @@ def detached_policy(result: TrainResult) -> MLPPolicy:
     return actor.numpy(normalizer)
 
 
-def policy_arrays(actor: Actor, value: nn.Sequential | None) -> dict[str, np.ndarray]:  # type: ignore[type-arg]
+def policy_arrays(actor: Actor, value: nn.Sequential | None) -> dict[str, NDArray[Any]]:
     """The actor's (and critic's) parameters as named NumPy copies."""
-    arrays = {k: v.copy() for k, v in numpy_mlp(actor.net, actor.activation).arrays("actor").items()}
+    arrays = {
+        k: v.copy() for k, v in numpy_mlp(actor.net, actor.activation).arrays("actor").items()
+    }
     if not actor.discrete:
         arrays["log_std"] = actor.log_std.detach().numpy().copy()
     if value is not None:
-        arrays.update({k: v.copy() for k, v in numpy_mlp(value, actor.activation).arrays("critic").items()})
+        arrays.update(
+            {k: v.copy() for k, v in numpy_mlp(value, actor.activation).arrays("critic").items()}
+        )
     return arrays
 
 
@@ -291,7 +298,12 @@ def load_actor(path: str | Path) -> Actor:
 
 
 def finish(
-    algorithm: str, env: EnvSource, config: Any, seed: int, run: Run, started: float,
+    algorithm: str,
+    env: EnvSource,
+    config: Any,
+    seed: int,
+    run: Run,
+    started: float,
     diagnostics: list[dict[str, float]] | None = None,
 ) -> TrainResult:
     run.envs.close()
@@ -308,4 +320,3 @@ def finish(
         seconds=time.perf_counter() - started,
         diagnostics=diagnostics or [],
     )
-

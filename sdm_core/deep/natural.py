@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
 VectorProduct = Callable[[Tensor], Tensor]
 
@@ -29,7 +29,7 @@ def flat(tensors: Sequence[Tensor]) -> Tensor:
 
 def flat_grad(
     y: Tensor,
-    params: Sequence[nn.Parameter],
+    params: Sequence[Tensor],
     create_graph: bool = False,
     retain_graph: bool | None = None,
 ) -> Tensor:
@@ -37,10 +37,12 @@ def flat_grad(
     grads = torch.autograd.grad(
         y, params, create_graph=create_graph, retain_graph=retain_graph, allow_unused=True
     )
-    return flat([torch.zeros_like(p) if g is None else g for g, p in zip(grads, params, strict=True)])
+    return flat(
+        [torch.zeros_like(p) if g is None else g for g, p in zip(grads, params, strict=True)]
+    )
 
 
-def set_flat(params: Sequence[nn.Parameter], vector: Tensor) -> None:
+def set_flat(params: Sequence[Tensor], vector: Tensor) -> None:
     """Write ``vector`` into ``params`` in place (NumPy views of them stay valid)."""
     offset = 0
     with torch.no_grad():
@@ -49,9 +51,7 @@ def set_flat(params: Sequence[nn.Parameter], vector: Tensor) -> None:
             offset += p.numel()
 
 
-def fisher_vector_product(
-    kl: Tensor, params: Sequence[nn.Parameter], damping: float
-) -> VectorProduct:
+def fisher_vector_product(kl: Tensor, params: Sequence[Tensor], damping: float) -> VectorProduct:
     """``v -> (F + damping I) v`` with ``F`` the Hessian of the mean KL ``kl`` (a scalar built
     from ``params``, zero at the current parameters)."""
     grad_kl = flat_grad(kl, params, create_graph=True)

@@ -10,11 +10,14 @@ and always with the current weights.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
+from numpy.typing import NDArray
 from torch import Tensor, nn
 
 from sdm_core.rl.mlp_policy import MLP, CategoricalMLPPolicy, GaussianMLPPolicy, MLPPolicy
@@ -32,7 +35,7 @@ def mlp(
     (notes §4.7.1): orthogonal weights, gain ``sqrt(2)`` in hidden layers and ``output_gain`` in
     the last, zero biases (as SB3 and Engstrom et al. 2020); otherwise torch's default."""
     layers: list[nn.Module] = []
-    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+    for i, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
         linear = nn.Linear(fan_in, fan_out)
         if ortho_init:
             last = i == len(sizes) - 2
@@ -139,7 +142,7 @@ def critic(
     return mlp([encoding.size, *hidden_sizes, 1], activation, ortho_init, 1.0)
 
 
-def as_tensor(array: np.ndarray) -> Tensor:  # type: ignore[type-arg]
+def as_tensor(array: NDArray[Any]) -> Tensor:
     """A NumPy array as a tensor sharing its memory (float64 rows become float32)."""
     if array.dtype == np.float64:
         array = array.astype(np.float32)

@@ -186,7 +186,12 @@ def train_natural(
         # 2. The policy step under the KL constraint, then the critic's regression (Eq. 11).
         record = policy_step(Surrogate(actor, obs, actions, A), config)
         fit_critic(
-            critic, optimizer, obs, returns, config.critic_epochs, config.critic_batch_size,
+            critic,
+            optimizer,
+            obs,
+            returns,
+            config.critic_epochs,
+            config.critic_batch_size,
             shuffle,
         )
         diagnostics.append(record.as_dict())
@@ -194,4 +199,3 @@ def train_natural(
             progress(run.rollout.env_steps, run.rollout.episodes.recent_mean())
 
     return finish(algorithm, env, config, seed, run, started, diagnostics)
-

@@ -92,9 +92,7 @@ def _train(
     run = start(env, config, seed, config.n_envs, config.n_steps)
     actor, critic, buffer = run.actor, run.critic, run.buffer
     params = [*actor.parameters(), *critic.parameters()]
-    optimizer = torch.optim.Adam(
-        params, lr=config.learning_rate, eps=config.adam_eps, fused=True
-    )
+    optimizer = torch.optim.Adam(params, lr=config.learning_rate, eps=config.adam_eps, fused=True)
     shuffle = np.random.default_rng(run.seeds.policy.spawn(1)[0])
     batch = config.n_envs * config.n_steps
     n_updates = -(-steps // batch)
@@ -103,7 +101,9 @@ def _train(
 
     for update in range(n_updates):
         fraction = update / n_updates
-        set_learning_rate(optimizer, linear_schedule(config.learning_rate, fraction, config.anneal_lr))
+        set_learning_rate(
+            optimizer, linear_schedule(config.learning_rate, fraction, config.anneal_lr)
+        )
         eps = linear_schedule(config.clip_range, fraction, config.anneal_clip_range)
 
         # 1. Roll out pi_old and compute GAE advantages and lambda-returns (notes §4.4.2).
@@ -148,7 +148,7 @@ def _train(
                     - config.ent_coef * actor.entropy(out).mean()
                 )
                 optimizer.zero_grad(set_to_none=True)
-                loss.backward()  # type: ignore[no-untyped-call]
+                loss.backward()
                 if config.max_grad_norm is not None:
                     torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)
                 optimizer.step()

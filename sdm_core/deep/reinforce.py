@@ -130,7 +130,11 @@ def _train(
     envs = make_vec_env(env, config.n_envs)
     activation = "tanh" if config.tanh else "relu"
     actor = Actor(
-        envs.obs_encoding, envs.action_spec, config.hidden_sizes, activation, config.ortho_init,
+        envs.obs_encoding,
+        envs.action_spec,
+        config.hidden_sizes,
+        activation,
+        config.ortho_init,
         config.log_std_init,
     )
     value = critic(envs.obs_encoding, config.hidden_sizes, activation, config.ortho_init)
@@ -147,8 +151,10 @@ def _train(
             envs, actor_np, config.episodes_per_update, rng, seed=seeds.env + update
         )
         batch = Transitions(
-            *(np.concatenate([getattr(e, name) for e in episodes]) for name in
-              ("obs", "actions", "rewards", "next_obs", "terminated", "truncated"))
+            *(
+                np.concatenate([getattr(e, name) for e in episodes])
+                for name in ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
+            )
         )
         for e in episodes:
             env_steps += len(e)
@@ -160,10 +166,12 @@ def _train(
         values = final_values = None
         if config.credit == "baseline":
             with torch.no_grad():
-                V, V_next = value(obs)[:, 0].double().numpy(), value(next_obs)[:, 0].double().numpy()
-            bounds = np.cumsum([0, *(len(e) for e in episodes)])
-            values = [V[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
-            final_values = [V_next[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+                V, V_next = (
+                    value(obs)[:, 0].double().numpy(),
+                    value(next_obs)[:, 0].double().numpy(),
+                )
+            cuts = np.cumsum([len(e) for e in episodes])[:-1]
+            values, final_values = np.split(V, cuts), np.split(V_next, cuts)
         w = credit(episodes, config.credit, config.gamma, values, final_values)
         loss = -surrogate(actor, obs, actions, as_tensor(w), len(episodes))
         optimizer.zero_grad(set_to_none=True)
@@ -175,8 +183,13 @@ def _train(
             assert values is not None
             targets = w + np.concatenate(values)
             fit_critic(
-                value, critic_optimizer, obs, as_tensor(targets), config.critic_epochs,
-                config.critic_batch_size, rng,
+                value,
+                critic_optimizer,
+                obs,
+                as_tensor(targets),
+                config.critic_epochs,
+                config.critic_batch_size,
+                rng,
             )
         update += 1
         if progress is not None:

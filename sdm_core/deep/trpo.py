@@ -57,7 +57,9 @@ def trust_region_step(surrogate: Surrogate, config: npg.Config) -> PolicyUpdate:
             L_new, kl = surrogate.value_and_kl()
         if float(kl) <= config.max_kl and float(L_new) > L_old:
             return PolicyUpdate(
-                kl=float(kl), improvement=float(L_new) - L_old, accepted=True,
+                kl=float(kl),
+                improvement=float(L_new) - L_old,
+                accepted=True,
                 step_fraction=fraction,
             )
         fraction *= config.backtrack_factor

@@ -67,14 +67,15 @@ def parse_value(name: str, kind: Any, text: str) -> Any:
         if typing.get_origin(kind) is tuple:
             return tuple(int(part) for part in text.replace("x", ",").split(",") if part)
     except ValueError:
-        raise ValueError(f"bad value for {name}: {text!r} is not a {_describe(kind)}") from None
+        raise ValueError(f"bad value for {name}: {text!r} is not {_describe(kind)}") from None
     raise ValueError(f"parameter {name} of type {kind} cannot be set from text")
 
 
 def _describe(kind: Any) -> str:
     if typing.get_origin(kind) is tuple:
-        return "list of layer sizes like 64,64"
-    return {bool: "boolean (true/false)", int: "integer", float: "number"}.get(kind, str(kind))
+        return "a list of layer sizes like 64,64"
+    names = {bool: "a boolean (true/false)", int: "an integer", float: "a number"}
+    return names.get(kind, str(kind))
 
 
 def make_config(name: str, params: dict[str, str]) -> Any:

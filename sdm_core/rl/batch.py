@@ -81,7 +81,9 @@ class Transitions:
             if arrays[name].ndim != 1:
                 raise ValueError(f"{name} must have shape (n,), got {arrays[name].shape}")
         if arrays["actions"].ndim > 2:
-            raise ValueError(f"actions must be (n,) or (n, action_dim), got {arrays['actions'].shape}")
+            raise ValueError(
+                f"actions must be (n,) or (n, action_dim), got {arrays['actions'].shape}"
+            )
         if arrays["obs"].shape != arrays["next_obs"].shape:
             raise ValueError(
                 f"obs and next_obs must have the same shape, got {arrays['obs'].shape} "

@@ -69,7 +69,9 @@ def train_command(
     algorithm: Annotated[str, typer.Argument(help=f"One of: {', '.join(ALGORITHMS)}.")],
     env: Annotated[
         str,
-        typer.Option(help=f"A Gymnasium id (e.g. CartPole-v1) or an sdm env ({', '.join(SDM_ENVS)})."),
+        typer.Option(
+            help=f"A Gymnasium id (e.g. CartPole-v1) or an sdm env ({', '.join(SDM_ENVS)})."
+        ),
     ] = "CartPole-v1",
     steps: Annotated[int, typer.Option(help="Environment steps per seed.")] = 100_000,
     seeds: Annotated[int, typer.Option(help="Seeds 0..S-1, one run each.")] = 1,
@@ -77,7 +79,9 @@ def train_command(
         list[str] | None,
         typer.Option("--param", "-p", help="Hyperparameter key=value (repeatable), e.g. n_envs=8."),
     ] = None,
-    save: Annotated[Path | None, typer.Option(help="Save each seed's policy in DIR/seed-i.")] = None,
+    save: Annotated[
+        Path | None, typer.Option(help="Save each seed's policy in DIR/seed-i.")
+    ] = None,
     plot: Annotated[Path | None, typer.Option(help="Write the learning curve to this PNG.")] = None,
     json_path: Annotated[
         Path | None, typer.Option("--json", help="Write curves and evaluations to this JSON file.")
@@ -120,8 +124,10 @@ def train_command(
         [r.episodes.steps for r in results], [r.episodes.returns for r in results], steps
     )
     if save is not None:
-        typer.echo(f"saved policies in {save}/seed-*; load one with "
-                   f"sdm_core.rl.mlp_policy.load_policy('{save}/seed-0')")
+        typer.echo(
+            f"saved policies in {save}/seed-*; load one with "
+            f"sdm_core.rl.mlp_policy.load_policy('{save}/seed-0')"
+        )
     if plot is not None:
         plot_learning_curve(curve, plot, title=f"{algorithm} on {env}")
         typer.echo(f"wrote {plot}")
@@ -131,11 +137,14 @@ def train_command(
             "env": env,
             "steps": steps,
             "seeds": seeds,
-            "config": {k: list(v) if isinstance(v, tuple) else v
-                       for k, v in vars(config).items()},
+            "config": {k: list(v) if isinstance(v, tuple) else v for k, v in vars(config).items()},
             "evaluations": [
-                {"seed": i, "mean": e.mean, "half_width_95": e.half_width,
-                 "returns": e.returns.tolist()}
+                {
+                    "seed": i,
+                    "mean": e.mean,
+                    "half_width_95": e.half_width,
+                    "returns": e.returns.tolist(),
+                }
                 for i, e in enumerate(evaluations)
             ],
             "evaluation_mean": float(np.mean([e.mean for e in evaluations])),

@@ -46,9 +46,7 @@ class LearningCurve:
         for steps, returns in zip(episode_steps, episode_returns, strict=True):
             s, r = np.asarray(steps), np.asarray(returns, dtype=np.float64)
             done = np.searchsorted(s, grid, side="right")  # episodes finished by each point
-            rows.append(
-                [float(r[max(0, k - window) : k].mean()) if k else math.nan for k in done]
-            )
+            rows.append([float(r[max(0, k - window) : k].mean()) if k else math.nan for k in done])
         return cls(steps=grid, per_seed=np.array(rows), window=window)
 
     @property
@@ -92,8 +90,13 @@ def plot_learning_curve(
     n_seeds = len(curve.per_seed)
     if n_seeds > 1:
         axes.fill_between(
-            curve.steps, curve.mean - curve.half_width, curve.mean + curve.half_width,
-            color=line.get_color(), alpha=0.2, linewidth=0, label="95% interval of the mean",
+            curve.steps,
+            curve.mean - curve.half_width,
+            curve.mean + curve.half_width,
+            color=line.get_color(),
+            alpha=0.2,
+            linewidth=0,
+            label="95% interval of the mean",
         )
     axes.set_title(f"{title} ({n_seeds} seed{'s' if n_seeds > 1 else ''})")
     axes.set_xlabel("environment steps")

@@ -62,7 +62,11 @@ def evaluate(
     envs = make_vec_env(env, n_envs=min(n_envs, n_episodes))
     try:
         episodes = collect_episodes(
-            envs, policy, n_episodes, np.random.default_rng(seed), seed=seed,
+            envs,
+            policy,
+            n_episodes,
+            np.random.default_rng(seed),
+            seed=seed,
             deterministic=deterministic,
         )
     finally:

@@ -23,11 +23,12 @@ not depend on the batch it came in.
 
 from __future__ import annotations
 
+import itertools
 import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -43,12 +44,14 @@ from sdm_core.learner import (
 from sdm_core.rl.normalization import ObsNormalizer
 from sdm_core.rl.spaces import ActionSpec, Float32Array, ObsEncoding
 
+ArrayFloat = TypeVar("ArrayFloat", np.float32, np.float64)
+
 FORMAT = "sdm-mlp-policy"
 #: Version of the files :func:`save_policy` writes; 1 is the first.
 FORMAT_VERSION = 1
 POLICY_FILE, WEIGHTS_FILE = "policy.json", "weights.npz"
 
-ACTIVATIONS: dict[str, Callable[[Float32Array], Float32Array]] = {
+ACTIVATIONS: dict[str, Callable[[Any], Any]] = {
     "tanh": np.tanh,
     "relu": lambda x: np.maximum(x, np.float32(0.0)),
 }
@@ -64,7 +67,9 @@ class MLP:
 
     def __post_init__(self) -> None:
         if self.activation not in ACTIVATIONS:
-            raise ValueError(f"activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
+            raise ValueError(
+                f"activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}"
+            )
         if len(self.weights) != len(self.biases) or not self.weights:
             raise ValueError("an MLP needs one bias per weight matrix and at least one layer")
         for i, (W, b) in enumerate(zip(self.weights, self.biases, strict=True)):
@@ -77,7 +82,7 @@ class MLP:
     @classmethod
     def zeros(cls, sizes: Sequence[int], activation: str = "tanh") -> MLP:
         """An MLP of layer sizes ``[inputs, *hidden, outputs]`` with zero weights."""
-        pairs = list(zip(sizes[:-1], sizes[1:], strict=True))
+        pairs = list(itertools.pairwise(sizes))
         return cls(
             [np.zeros((o, i), dtype=np.float32) for i, o in pairs],
             [np.zeros(o, dtype=np.float32) for _, o in pairs],
@@ -88,7 +93,8 @@ class MLP:
     def sizes(self) -> list[int]:
         return [self.weights[0].shape[1], *(W.shape[0] for W in self.weights)]
 
-    def __call__(self, x: Float32Array) -> Float32Array:
+    def __call__(self, x: NDArray[ArrayFloat]) -> NDArray[ArrayFloat]:
+        """The outputs for rows ``x``, in ``x``'s precision (float32 or float64)."""
         last = len(self.weights) - 1
         for i, (W, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             x = x @ W.T + b
@@ -105,7 +111,9 @@ class MLP:
 
     @classmethod
     def from_arrays(cls, arrays: Any, prefix: str, activation: str) -> MLP:
-        n_layers = sum(1 for key in arrays if key.startswith(f"{prefix}.") and key.endswith(".weight"))
+        n_layers = sum(
+            1 for key in arrays if key.startswith(f"{prefix}.") and key.endswith(".weight")
+        )
         return cls(
             [np.asarray(arrays[f"{prefix}.{i}.weight"], dtype=np.float32) for i in range(n_layers)],
             [np.asarray(arrays[f"{prefix}.{i}.bias"], dtype=np.float32) for i in range(n_layers)],
@@ -152,7 +160,9 @@ class CategoricalMLPPolicy(DiscretePolicy):
     def __post_init__(self) -> None:
         super().__post_init__()
         self.encoding = ObsEncoding.from_dict(self.observation)
-        self.actor = MLP.zeros([self.encoding.size, *self.hidden_sizes, self.n_arms], self.activation)
+        self.actor = MLP.zeros(
+            [self.encoding.size, *self.hidden_sizes, self.n_arms], self.activation
+        )
         self.normalizer = ObsNormalizer.from_settings(self.encoding.size, self.obs_normalization)
 
     # -- the decision API --------------------------------------------------------------------
@@ -162,9 +172,12 @@ class CategoricalMLPPolicy(DiscretePolicy):
             raise ValueError("an MLP policy needs the observation")
         return np.asarray(context)
 
-    def policy_probabilities(self, context: FloatArray | None, mask: BoolArray | None) -> FloatArray:
-        x = self.encoding.encode_one(context)
-        return self._probabilities(x, None if mask is None else mask[None, :])[0]
+    def policy_probabilities(
+        self, context: FloatArray | None, mask: BoolArray | None
+    ) -> FloatArray:
+        x = self.encoding.encode_one(np.asarray(context))
+        p: FloatArray = self._probabilities(x, None if mask is None else mask[None, :])[0]
+        return p
 
     def batch_probabilities(self, contexts: ArrayLike | None, eligible: ArrayLike) -> FloatArray:
         """:meth:`probabilities` of ``n`` observations in one forward pass."""
@@ -176,7 +189,7 @@ class CategoricalMLPPolicy(DiscretePolicy):
 
     def _probabilities(self, x: Float32Array, masks: BoolArray | None) -> FloatArray:
         # In float64, so one row alone and the same row in a batch give the same numbers.
-        logits = self.actor(self.normalizer(x).astype(np.float64))
+        logits: FloatArray = self.actor(self.normalizer(x).astype(np.float64))
         if masks is not None:
             logits = np.where(masks, logits, -np.inf)
         return softmax(logits)
@@ -194,9 +207,8 @@ class CategoricalMLPPolicy(DiscretePolicy):
         rollouts' hot path: ``argmax(logits + Gumbel noise)`` is a draw from the softmax in three
         array operations (Gumbel 1954; the Gumbel-max trick)."""
         logits = self.actor(x)
-        if not deterministic:
-            logits = logits + rng.gumbel(size=logits.shape)
-        actions: IntArray = logits.argmax(axis=1)
+        noisy = logits if deterministic else logits + rng.gumbel(size=logits.shape)
+        actions: IntArray = noisy.argmax(axis=1)
         return actions
 
     # -- state as JSON values ----------------------------------------------------------------
@@ -213,8 +225,8 @@ class CategoricalMLPPolicy(DiscretePolicy):
                 "obs_normalization": self.obs_normalization,
             },
             "state": {
-                key: value.tolist()
-                for key, value in {**self.actor.arrays("actor"), **self.normalizer.arrays()}.items()
+                **{key: value.tolist() for key, value in self.actor.arrays("actor").items()},
+                **{key: value.tolist() for key, value in self.normalizer.arrays().items()},
             },
         }
 
@@ -294,7 +306,8 @@ def save_policy(
     }
     (path / POLICY_FILE).write_text(json.dumps(description, indent=2) + "\n")
     with (path / WEIGHTS_FILE).open("wb") as file:
-        np.savez(file, **arrays, **normalizer.arrays())
+        contents: dict[str, Any] = {**arrays, **normalizer.arrays()}
+        np.savez(file, **contents)
     return path
 
 

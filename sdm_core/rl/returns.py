@@ -57,7 +57,9 @@ def _check(rewards: FloatArray, *others: BoolArray) -> None:
         raise ValueError(f"rewards must have shape (T,) or (T, N) with T >= 1, got {rewards.shape}")
     for other in others:
         if other.shape != rewards.shape:
-            raise ValueError(f"flags must have the rewards' shape {rewards.shape}, got {other.shape}")
+            raise ValueError(
+                f"flags must have the rewards' shape {rewards.shape}, got {other.shape}"
+            )
 
 
 def reward_to_go(

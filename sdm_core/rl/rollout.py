@@ -197,11 +197,19 @@ def collect_episodes(
         step = envs.step(actions)
         for i in np.flatnonzero(finished < quota):
             steps[i].append(
-                (obs[i], actions[i], step.rewards[i], step.final_obs[i],
-                 step.terminated[i], step.truncated[i])
+                (
+                    obs[i],
+                    actions[i],
+                    step.rewards[i],
+                    step.final_obs[i],
+                    step.terminated[i],
+                    step.truncated[i],
+                )
             )
             if step.dones[i]:
-                episodes.append(Transitions(*(np.array(column) for column in zip(*steps[i], strict=True))))
+                episodes.append(
+                    Transitions(*(np.array(column) for column in zip(*steps[i], strict=True)))
+                )
                 steps[i] = []
                 finished[i] += 1
         obs = step.obs

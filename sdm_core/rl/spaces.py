@@ -54,9 +54,10 @@ class ObsEncoding:
         array = np.asarray(obs)
         if self.kind == "one_hot":
             ids = array.reshape(-1)
-            if check and (not np.issubdtype(ids.dtype, np.integer) or (
-                ids.size and (ids.min() < 0 or ids.max() >= self.size)
-            )):
+            if check and (
+                not np.issubdtype(ids.dtype, np.integer)
+                or (ids.size and (ids.min() < 0 or ids.max() >= self.size))
+            ):
                 raise ValueError(f"observations must be state ids in [0, {self.size})")
             encoded = np.zeros((len(ids), self.size), dtype=np.float32)
             encoded[np.arange(len(ids)), ids] = 1.0
@@ -103,9 +104,7 @@ class ActionSpec:
                 low=tuple(float(x) for x in space.low),
                 high=tuple(float(x) for x in space.high),
             )
-        raise ValueError(
-            f"actions must be Discrete or a 1-d Box for these policies, got {space!r}"
-        )
+        raise ValueError(f"actions must be Discrete or a 1-d Box for these policies, got {space!r}")
 
     @property
     def discrete(self) -> bool:

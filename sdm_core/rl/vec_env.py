@@ -99,9 +99,7 @@ class VecEnv:
 
     def step(self, actions: NDArray[Any]) -> VecStep:
         """One step of every sub-environment with ``actions`` (continuous ones clipped)."""
-        obs, rewards, terminated, truncated, info = self.env.step(
-            self.action_spec.to_env(actions)
-        )
+        obs, rewards, terminated, truncated, info = self.env.step(self.action_spec.to_env(actions))
         done = terminated | truncated
         encoded = self.obs_encoding.encode(obs, check=False)
         final_obs = encoded
@@ -114,7 +112,10 @@ class VecEnv:
                 reset_obs, _ = self.env.reset(options={"reset_mask": done})
                 encoded = self.obs_encoding.encode(reset_obs, check=False)
         return VecStep(
-            obs=encoded, rewards=rewards, terminated=terminated, truncated=truncated,
+            obs=encoded,
+            rewards=rewards,
+            terminated=terminated,
+            truncated=truncated,
             final_obs=final_obs,
         )
 

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import torch
 
-from sdm_core.deep import npg, trpo
+from sdm_core.deep import trpo
 from sdm_core.deep.common import fit_critic, start
 from sdm_core.deep.natural import conjugate_gradient, fisher_vector_product, flat_grad, natural_step
 from sdm_core.deep.networks import Actor
@@ -34,8 +34,9 @@ def output_change(parameterization: str, natural: bool) -> torch.Tensor:
     Gaussian policy ``N(f(x), 1)``, whose Fisher matrix is ``E[grad f grad f^T]`` (§4.6.2)."""
     X = torch.tensor([[0.5, 0.5], [1.0, -0.3], [-0.4, 0.8]], dtype=torch.float64)
     w = torch.tensor([1.0, 0.5, -0.2], dtype=torch.float64)
-    theta = torch.zeros(11 if parameterization == "repeated" else 2, dtype=torch.float64,
-                        requires_grad=True)
+    theta = torch.zeros(
+        11 if parameterization == "repeated" else 2, dtype=torch.float64, requires_grad=True
+    )
     f_old = outputs_under(parameterization, theta, X).detach()
     g = flat_grad((w * outputs_under(parameterization, theta, X)).mean(), [theta])
     if natural:
@@ -116,6 +117,7 @@ def test_every_accepted_trpo_update_satisfies_the_kl_bound_and_improves_the_surr
         else:
             assert kl == 0.0  # theta_old kept
         returns = torch.from_numpy(b.flat(b.advantages(config.gamma, config.gae_lambda) + b.values))
-        fit_critic(run.critic, critic_optimizer, obs, returns.float(), 5, 128,
-                       np.random.default_rng(0))
+        fit_critic(
+            run.critic, critic_optimizer, obs, returns.float(), 5, 128, np.random.default_rng(0)
+        )
     assert accepted >= 6  # the line search finds a step almost always

@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from sdm_core.deep import reinforce
-from sdm_core.deep.networks import Actor
+from sdm_core.deep.networks import Actor, linear_layers
 from sdm_core.dp import policy_evaluation
 from sdm_core.envs import LandingPageMDP
 from sdm_core.rl.batch import Transitions
@@ -33,7 +33,8 @@ N_EPISODES = 10_000
 
 def softmax_rows(theta: np.ndarray) -> np.ndarray:
     e = np.exp(theta - theta.max(axis=1, keepdims=True))
-    return e / e.sum(axis=1, keepdims=True)
+    p: np.ndarray = e / e.sum(axis=1, keepdims=True)
+    return p
 
 
 PI = softmax_rows(THETA)
@@ -48,12 +49,14 @@ def exact_gradient() -> np.ndarray:
     for _ in range(ENV.horizon):
         visits += mu
         mu = np.einsum("s,sa,sat->t", mu, PI, MODEL.P)
-    return visits[:, None] * PI * (Q - V[:, None])
+    grad: np.ndarray = visits[:, None] * PI * (Q - V[:, None])
+    return grad
 
 
 def tabular_actor() -> CategoricalMLPPolicy:
-    policy = CategoricalMLPPolicy(n_arms=A, observation={"kind": "one_hot", "size": S, "shape": []},
-                                  hidden_sizes=[])
+    policy = CategoricalMLPPolicy(
+        n_arms=A, observation={"kind": "one_hot", "size": S, "shape": []}, hidden_sizes=[]
+    )
     policy.actor = MLP([THETA.T.astype(np.float32)], [np.zeros(A, dtype=np.float32)])
     return policy
 
@@ -151,18 +154,22 @@ def test_variances_order_whole_return_then_reward_to_go_then_baseline(
     assert total["reward_to_go"] > 1.5 * total["baseline"]
 
 
-def test_the_deep_surrogate_has_the_analytic_reinforce_gradient(episodes: list[Transitions]) -> None:
+def test_the_deep_surrogate_has_the_analytic_reinforce_gradient(
+    episodes: list[Transitions],
+) -> None:
     """A network without hidden layers on one-hot states is the tabular softmax: autograd on
     :func:`reinforce.surrogate` gives the mean of the analytic per-episode estimates."""
     batch = episodes[:200]
     actor = Actor(ObsEncoding("one_hot", S), ActionSpec("discrete", A), hidden_sizes=[])
+    (layer,) = linear_layers(actor.net)
     with torch.no_grad():
-        actor.net[0].weight.copy_(torch.from_numpy(THETA.T.astype(np.float32)))
-        actor.net[0].bias.zero_()
+        layer.weight.copy_(torch.from_numpy(THETA.T.astype(np.float32)))
+        layer.bias.zero_()
     obs = torch.from_numpy(np.concatenate([e.obs for e in batch]).astype(np.float32))
     actions = torch.from_numpy(np.concatenate([e.actions for e in batch]))
     w = reinforce.credit(batch, "reward_to_go", 1.0)
-    reinforce.surrogate(actor, obs, actions, torch.from_numpy(w).float(), len(batch)).backward()
-    autograd = actor.net[0].weight.grad.numpy().T.reshape(-1)
+    gain = reinforce.surrogate(actor, obs, actions, torch.from_numpy(w).float(), len(batch))
+    (grad,) = torch.autograd.grad(gain, [layer.weight])
+    autograd = grad.numpy().T.reshape(-1)
     analytic = per_episode_gradients(batch, "reward_to_go").mean(axis=0)
     np.testing.assert_allclose(autograd, analytic, atol=2e-4 * np.abs(analytic).max())

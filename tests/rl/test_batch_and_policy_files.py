@@ -16,11 +16,11 @@ from sdm_core.rl.batch import Transitions
 from sdm_core.rl.mlp_policy import (
     MLP,
     CategoricalMLPPolicy,
-    ObsNormalizer,
     load_policy,
     read_policy_files,
     save_policy,
 )
+from sdm_core.rl.normalization import ObsNormalizer
 from sdm_core.rl.spaces import ActionSpec, ObsEncoding
 
 
@@ -29,8 +29,12 @@ def batch(n: int = 5) -> Transitions:
     done = np.zeros(n, bool)
     done[2] = True
     return Transitions(
-        obs=rng.normal(size=(n, 3)), actions=rng.integers(2, size=n), rewards=rng.normal(size=n),
-        next_obs=rng.normal(size=(n, 3)), terminated=done, truncated=np.zeros(n, bool),
+        obs=rng.normal(size=(n, 3)),
+        actions=rng.integers(2, size=n),
+        rewards=rng.normal(size=n),
+        next_obs=rng.normal(size=(n, 3)),
+        terminated=done,
+        truncated=np.zeros(n, bool),
     )
 
 
@@ -51,9 +55,14 @@ def test_transitions_round_trip_through_npz(tmp_path: Path) -> None:
         ({"truncated": np.array([0, 0, 1, 0, 0])}, "never both"),
     ],
 )
-def test_transitions_reject_inconsistent_arrays(change: dict[str, np.ndarray], message: str) -> None:
+def test_transitions_reject_inconsistent_arrays(
+    change: dict[str, np.ndarray], message: str
+) -> None:
     b = batch()
-    fields = {n: getattr(b, n) for n in ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")}
+    fields = {
+        n: getattr(b, n)
+        for n in ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
+    }
     with pytest.raises(ValueError, match=message):
         Transitions(**{**fields, **change})
 
@@ -61,9 +70,15 @@ def test_transitions_reject_inconsistent_arrays(change: dict[str, np.ndarray], m
 def test_loading_refuses_pickled_object_arrays(tmp_path: Path) -> None:
     path = tmp_path / "evil.npz"
     b = batch()
-    np.savez(path, obs=np.array([object()] * 5, dtype=object), actions=b.actions,
-             rewards=b.rewards, next_obs=b.next_obs, terminated=b.terminated,
-             truncated=b.truncated)
+    np.savez(
+        path,
+        obs=np.array([object()] * 5, dtype=object),
+        actions=b.actions,
+        rewards=b.rewards,
+        next_obs=b.next_obs,
+        terminated=b.terminated,
+        truncated=b.truncated,
+    )
     with pytest.raises(ValueError, match="pickle"):
         Transitions.load(path)
 
@@ -71,14 +86,24 @@ def test_loading_refuses_pickled_object_arrays(tmp_path: Path) -> None:
 def small_policy(tmp_path: Path, n_states: int = 6, n_actions: int = 3) -> Path:
     """A one-hot, one-hidden-layer policy saved as a trained one would be."""
     rng = np.random.default_rng(1)
-    net = MLP([rng.normal(size=(4, n_states)).astype(np.float32),
-               rng.normal(size=(n_actions, 4)).astype(np.float32)],
-              [rng.normal(size=4).astype(np.float32), rng.normal(size=n_actions).astype(np.float32)])
+    net = MLP(
+        [
+            rng.normal(size=(4, n_states)).astype(np.float32),
+            rng.normal(size=(n_actions, 4)).astype(np.float32),
+        ],
+        [rng.normal(size=4).astype(np.float32), rng.normal(size=n_actions).astype(np.float32)],
+    )
     return save_policy(
-        tmp_path / "policy", algorithm="ppo", env="custom",
-        encoding=ObsEncoding("one_hot", n_states), action_spec=ActionSpec("discrete", n_actions),
-        hidden_sizes=[4], activation="tanh", normalizer=ObsNormalizer(n_states, enabled=False),
-        arrays=net.arrays("actor"), config={"gamma": 0.99},
+        tmp_path / "policy",
+        algorithm="ppo",
+        env="custom",
+        encoding=ObsEncoding("one_hot", n_states),
+        action_spec=ActionSpec("discrete", n_actions),
+        hidden_sizes=[4],
+        activation="tanh",
+        normalizer=ObsNormalizer(n_states, enabled=False),
+        arrays=net.arrays("actor"),
+        config={"gamma": 0.99},
     )
 
 
@@ -115,6 +140,7 @@ def test_to_dict_survives_json_and_rebuilds_the_same_policy(tmp_path: Path) -> N
 def test_bad_observations_and_newer_formats_get_clear_errors(tmp_path: Path) -> None:
     path = small_policy(tmp_path)
     policy = load_policy(path)
+    assert isinstance(policy, CategoricalMLPPolicy)
     with pytest.raises(ValueError, match=r"state ids in \[0, 6\)"):
         policy.probabilities(6)
     description = json.loads((path / "policy.json").read_text())
@@ -139,8 +165,10 @@ class NoTorch(importlib.abc.MetaPathFinder):
 sys.meta_path.insert(0, NoTorch())  # any import of torch now fails, as where it is missing
 import sdm_core, sdm_core.rl.batch, sdm_core.rl.returns, sdm_core.rl.rollout
 import sdm_core.rl.vec_env, sdm_core.rl.evaluation, sdm_core.rl.algorithms, sdm_core.rl.cli
+import sdm_core.rl.mlp_policy
 from sdm_core.rl.mlp_policy import load_policy
 policy = load_policy({str(path)!r})
+assert isinstance(policy, sdm_core.rl.mlp_policy.CategoricalMLPPolicy)
 assert abs(policy.probabilities(1).sum() - 1) < 1e-9
 import app.main
 assert "torch" not in sys.modules
@@ -150,6 +178,8 @@ except ImportError as error:
     assert "sdm[deep]" in str(error), error
 print("ok")
 """
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=False
+    )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "ok"

@@ -18,7 +18,7 @@ from sdm_core.rl.rollout import Rollout, RolloutBuffer
 from sdm_core.rl.vec_env import make_env, make_vec_env
 
 
-class Forever(gymnasium.Env[np.ndarray, int]):
+class Forever(gymnasium.Env[np.ndarray, np.int64]):
     """Reward 1 every step, never terminal; the observation is constant, so the state's value
     under any policy is ``1 / (1 - gamma)``, and a time limit is not part of the problem."""
 
@@ -31,7 +31,7 @@ class Forever(gymnasium.Env[np.ndarray, int]):
         super().reset(seed=seed)
         return np.zeros(1, dtype=np.float32), {}
 
-    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: np.int64) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         return np.zeros(1, dtype=np.float32), 1.0, False, False, {}
 
 
@@ -79,7 +79,10 @@ def test_truncated_episodes_bootstrap_from_the_final_observation_terminal_ones_d
     envs = make_vec_env(time_limited, n_envs=2)
     buffer = RolloutBuffer(35, 2, 1, (), np.int64)
     rollout = Rollout(
-        envs, 0, np.random.default_rng(0), RewardScaler(2, gamma, enabled=False),
+        envs,
+        0,
+        np.random.default_rng(0),
+        RewardScaler(2, gamma, enabled=False),
         ObsNormalizer(1, enabled=False),
     )
 
