@@ -3,14 +3,16 @@
 For PPO, A2C and TRPO on CartPole-v1 with rl-baselines3-zoo's settings, trains this project's
 implementation and SB3's with the same hyperparameters and the same step budget, one torch
 thread each, alternating libraries seed by seed so that both see the same machine load. Each
-trained policy is evaluated on the same 20 deterministic episodes. Prints, per algorithm and
-library, the mean evaluation return, wall-clock, env steps/s, and the ratio of our wall-clock to
-SB3's (the bar: at most 0.5 with at least SB3's return).
+trained policy plays the same 20 evaluation episodes (same seeds), acting deterministically.
+Prints, per algorithm and library, the mean evaluation return over seeds with its 95% interval,
+wall-clock, env steps/s, the ratio of our wall-clock to SB3's (the bar: at most 0.5 with SB3's
+return), and how many seeds reach 475 (the CartPole-v1 threshold the issue asks of PPO and TRPO
+on at least 2 of 3 seeds).
 
 Needs the benchmark extra: ``pip install -e '.[deep,bench]'``. Run::
 
-    .venv/bin/python benchmarks/rl.py                      # PPO, A2C, TRPO, 1 seed each
-    .venv/bin/python benchmarks/rl.py --algo ppo --seeds 3 --json rl.json
+    .venv/bin/python benchmarks/rl.py                      # PPO, A2C, TRPO, 3 seeds each
+    .venv/bin/python benchmarks/rl.py --algo ppo --seeds 1 --json rl.json
 """
 
 from __future__ import annotations
@@ -22,12 +24,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-import gymnasium
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 
 from sdm_core.deep import a2c, ppo, trpo
 from sdm_core.rl.evaluation import evaluate, summarize
+from sdm_core.rl.normalization import ObsNormalizer
 
 ENV = "CartPole-v1"
 STEPS = 100_000
@@ -108,20 +111,16 @@ def sb3(algorithm: str, seed: int) -> Any:
     )
 
 
-def evaluate_sb3(model: Any) -> float:
-    """Mean return of SB3's deterministic policy on the evaluation episodes."""
-    returns = []
-    for episode in range(EVAL_EPISODES):
-        env = gymnasium.make(ENV)
-        obs, _ = env.reset(seed=EVAL_SEED + episode)
-        total, done = 0.0, False
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, reward, terminated, truncated, _ = env.step(int(action))
-            total += float(reward)
-            done = terminated or truncated
-        returns.append(total)
-    return float(np.mean(returns))
+class SB3Actor:
+    """SB3's deterministic policy behind the interface :func:`evaluate` drives, so that both
+    libraries' policies play the very same evaluation episodes."""
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+        self.normalizer = ObsNormalizer(4, enabled=False)
+
+    def sample(self, x: Any, rng: np.random.Generator, deterministic: bool = False) -> Any:
+        return self.model.predict(x, deterministic=True)[0]
 
 
 @dataclass
@@ -141,7 +140,9 @@ def measure(algorithm: str, seed: int) -> tuple[Measure, Measure]:
     model = sb3(algorithm, seed)
     started = time.perf_counter()
     model.learn(STEPS)
-    theirs = Measure("sb3", algorithm, seed, time.perf_counter() - started, evaluate_sb3(model))
+    seconds = time.perf_counter() - started
+    score = evaluate(SB3Actor(model), ENV, n_episodes=EVAL_EPISODES, seed=EVAL_SEED).mean
+    theirs = Measure("sb3", algorithm, seed, seconds, score)
     train, config = ours(algorithm)
     started = time.perf_counter()
     result = train(ENV, config, steps=STEPS, seed=seed)
@@ -153,13 +154,18 @@ def measure(algorithm: str, seed: int) -> tuple[Measure, Measure]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--algo", action="append", choices=["ppo", "a2c", "trpo"])
-    parser.add_argument("--seeds", type=int, default=1)
+    parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--json", help="write the measurements to this JSON file")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    with threadpool_limits(limits=1):  # one BLAS thread too, for both libraries
+        report(args.algo or ["ppo", "a2c", "trpo"], args.seeds, args.json)
+
+
+def report(algorithms: list[str], seeds: int, json_path: str | None) -> None:
     rows: list[Measure] = []
-    for algorithm in args.algo or ["ppo", "a2c", "trpo"]:
-        for seed in range(args.seeds):
+    for algorithm in algorithms:
+        for seed in range(seeds):
             mine, theirs = measure(algorithm, seed)
             rows += [mine, theirs]
             print(
@@ -180,12 +186,14 @@ def main() -> None:
             score = summarize(np.array([row.evaluation for row in measures]))
             seconds = float(np.mean([row.seconds for row in measures]))
             ratio = seconds / sb3_seconds
+            reached = sum(row.evaluation >= 475 for row in measures)
             print(
                 f"{algorithm:5} {library:4} {score.mean:8.1f} +/- {score.half_width:5.1f}"
                 f" {seconds:8.1f} {STEPS / seconds:8.0f} {ratio:6.2f}"
+                f"   {reached}/{len(measures)} seeds >= 475"
             )
-    if args.json:
-        with open(args.json, "w") as file:
+    if json_path:
+        with open(json_path, "w") as file:
             json.dump([row.__dict__ for row in rows], file, indent=2)
 
 

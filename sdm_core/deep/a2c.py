@@ -78,7 +78,7 @@ def _train(
     actor, critic, buffer = run.actor, run.critic, run.buffer
     params = [*actor.parameters(), *critic.parameters()]
     optimizer = torch.optim.RMSprop(
-        params, lr=config.learning_rate, alpha=config.rms_alpha, eps=config.rms_eps
+        params, lr=config.learning_rate, alpha=config.rms_alpha, eps=config.rms_eps, foreach=True
     )
     n_updates = -(-steps // (config.n_envs * config.n_steps))
     report_every = max(1, n_updates // 200)

@@ -64,6 +64,7 @@ class Config(CodeLevel):
     critic_learning_rate: float = 1e-3
     critic_epochs: int = 10
     critic_batch_size: int = 128
+    adam_eps: float = 1e-5
     max_grad_norm: float | None = None
 
     def __post_init__(self) -> None:
@@ -165,7 +166,9 @@ def train_natural(
     started = time.perf_counter()
     run = start(env, config, seed, config.n_envs, config.n_steps)
     actor, critic, buffer = run.actor, run.critic, run.buffer
-    optimizer = torch.optim.Adam(critic.parameters(), lr=config.critic_learning_rate, fused=True)
+    optimizer = torch.optim.Adam(
+        critic.parameters(), lr=config.critic_learning_rate, eps=config.adam_eps, fused=True
+    )
     shuffle = np.random.default_rng(run.seeds.policy.spawn(1)[0])
     n_updates = -(-steps // (config.n_envs * config.n_steps))
     diagnostics: list[dict[str, float]] = []

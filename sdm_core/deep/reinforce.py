@@ -138,8 +138,10 @@ def _train(
         config.log_std_init,
     )
     value = critic(envs.obs_encoding, config.hidden_sizes, activation, config.ortho_init)
-    optimizer = torch.optim.Adam(actor.parameters(), lr=config.learning_rate)
-    critic_optimizer = torch.optim.Adam(value.parameters(), lr=config.critic_learning_rate)
+    optimizer = torch.optim.Adam(actor.parameters(), lr=config.learning_rate, fused=True)
+    critic_optimizer = torch.optim.Adam(
+        value.parameters(), lr=config.critic_learning_rate, fused=True
+    )
     normalizer = ObsNormalizer(envs.obs_encoding.size, enabled=False)
     actor_np, rng = actor.numpy(normalizer), seeds.policy_rng()
     log = EpisodeLog(1)
