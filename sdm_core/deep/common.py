@@ -118,11 +118,13 @@ class Run:
     critic_np: MLP
 
 
-def start(env: EnvSource, config: Any, seed: int, n_envs: int, n_steps: int) -> Run:
-    """Seed torch, build ``n_envs`` environments, actor, critic, normalizer and a rollout buffer
-    of ``n_steps`` steps; the NumPy views act in the rollouts."""
+def start(env: EnvSource, config: Any, seed: int) -> Run:
+    """From an actor-critic ``config`` (a :class:`CodeLevel` with ``n_envs``, ``n_steps`` and
+    ``gamma``): seed torch, build the environments, actor, critic, normalizer and a rollout
+    buffer of ``n_steps`` steps per environment; the NumPy views act in the rollouts."""
     seeds = Seeds.of(seed)
     torch.manual_seed(seeds.torch)
+    n_envs, n_steps = config.n_envs, config.n_steps
     envs = make_vec_env(env, n_envs)
     code: CodeLevel = config
     actor = Actor(
@@ -137,9 +139,7 @@ def start(env: EnvSource, config: Any, seed: int, n_envs: int, n_steps: int) -> 
     normalizer = ObsNormalizer(
         envs.obs_encoding.size, enabled=code.normalize_obs, clip=code.clip_obs
     )
-    scaler = RewardScaler(
-        n_envs, getattr(config, "gamma", 0.99), enabled=code.scale_rewards, clip=code.clip_reward
-    )
+    scaler = RewardScaler(n_envs, config.gamma, enabled=code.scale_rewards, clip=code.clip_reward)
     spec = envs.action_spec
     buffer = RolloutBuffer(
         n_steps,
@@ -297,6 +297,11 @@ def load_actor(path: str | Path) -> Actor:
     return actor
 
 
+def env_name(env: EnvSource) -> str:
+    """What a saved policy records as its environment: the id, or the factory's name."""
+    return env if isinstance(env, str) else getattr(env, "__name__", "custom")
+
+
 def finish(
     algorithm: str,
     env: EnvSource,
@@ -309,7 +314,7 @@ def finish(
     run.envs.close()
     return TrainResult(
         algorithm=algorithm,
-        env=env if isinstance(env, str) else getattr(env, "__name__", "custom"),
+        env=env_name(env),
         config=config,
         seed=seed,
         actor=run.actor,

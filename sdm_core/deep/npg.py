@@ -164,7 +164,7 @@ def train_natural(
 ) -> TrainResult:
     """The loop of NPG and TRPO: roll out, GAE, one ``policy_step``, refit the critic."""
     started = time.perf_counter()
-    run = start(env, config, seed, config.n_envs, config.n_steps)
+    run = start(env, config, seed)
     actor, critic, buffer = run.actor, run.critic, run.buffer
     optimizer = torch.optim.Adam(
         critic.parameters(), lr=config.critic_learning_rate, eps=config.adam_eps, fused=True

@@ -89,7 +89,7 @@ def _train(
     env: EnvSource, config: Config, steps: int, seed: int, progress: Progress | None
 ) -> TrainResult:
     started = time.perf_counter()
-    run = start(env, config, seed, config.n_envs, config.n_steps)
+    run = start(env, config, seed)
     actor, critic, buffer = run.actor, run.critic, run.buffer
     params = [*actor.parameters(), *critic.parameters()]
     optimizer = torch.optim.Adam(params, lr=config.learning_rate, eps=config.adam_eps, fused=True)

@@ -32,6 +32,7 @@ from sdm_core.deep.common import (
     TrainResult,
     check_positive,
     check_unit,
+    env_name,
     fit_critic,
     torch_threads,
 )
@@ -200,7 +201,7 @@ def _train(
     envs.close()
     return TrainResult(
         algorithm="reinforce",
-        env=env if isinstance(env, str) else getattr(env, "__name__", "custom"),
+        env=env_name(env),
         config=config,
         seed=seed,
         actor=actor,

@@ -91,7 +91,7 @@ def test_every_accepted_trpo_update_satisfies_the_kl_bound_and_improves_the_surr
     mean KL over the batch (computed here from the probabilities) is within ``max_kl``, and the
     importance-weighted surrogate is above its value at theta_old."""
     config = trpo.Config(n_envs=2, n_steps=256, max_kl=0.01, critic_epochs=5)
-    run = start("CartPole-v1", config, seed=3, n_envs=2, n_steps=256)
+    run = start("CartPole-v1", config, seed=3)
     critic_optimizer = torch.optim.Adam(run.critic.parameters(), lr=1e-3)
     accepted = 0
     for _ in range(8):
