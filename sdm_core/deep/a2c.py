@@ -101,8 +101,9 @@ def _train(
         out = actor(obs)
         policy_gain = (actor.log_prob(out, actions) * A).mean()
         value_loss = (critic(obs)[:, 0] - returns).pow(2).mean()
-        entropy = actor.entropy(out).mean()
-        loss = -policy_gain + config.vf_coef * value_loss - config.ent_coef * entropy
+        loss = -policy_gain + config.vf_coef * value_loss
+        if config.ent_coef:  # Eq. 12's bonus; skipped, not multiplied by 0, when off
+            loss = loss - config.ent_coef * actor.entropy(out).mean()
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if config.max_grad_norm is not None:

@@ -142,11 +142,9 @@ def _train(
                         -config.clip_range_vf, config.clip_range_vf
                     )
                     value_error = torch.max(value_error, (V_clipped - returns[rows]).pow(2))
-                loss = (
-                    -surrogate
-                    + config.vf_coef * value_error.mean()
-                    - config.ent_coef * actor.entropy(out).mean()
-                )
+                loss = -surrogate + config.vf_coef * value_error.mean()
+                if config.ent_coef:  # the entropy bonus (§4.5), skipped when off
+                    loss = loss - config.ent_coef * actor.entropy(out).mean()
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 if config.max_grad_norm is not None:
