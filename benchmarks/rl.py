@@ -5,8 +5,10 @@ implementation and SB3's with the same hyperparameters and the same step budget,
 thread each, alternating libraries seed by seed so that both see the same machine load. Each
 trained policy plays the same 20 evaluation episodes (same seeds), acting deterministically.
 Prints, per algorithm and library, the mean evaluation return over seeds with its 95% interval,
-wall-clock, env steps/s, the ratio of our wall-clock to SB3's (the bar: at most 0.5 with SB3's
-return), and how many seeds reach 475 (the CartPole-v1 threshold the issue asks of PPO and TRPO
+wall-clock and process CPU time, env steps/s, the ratios of ours to SB3's (the bar: at most 0.5
+with SB3's return; on a machine shared with other work the CPU-time ratio is the steadier
+figure, since the load of other processes moves wall-clock between runs), and how many seeds
+reach 475 (the CartPole-v1 threshold the issue asks of PPO and TRPO
 on at least 2 of 3 seeds).
 
 Needs the benchmark extra: ``pip install -e '.[deep,bench]'``. Run::
@@ -125,30 +127,46 @@ class SB3Actor:
 
 @dataclass
 class Measure:
+    """One training run: wall-clock and this process's CPU time (which other processes on a
+    shared machine disturb far less), and the mean evaluation return."""
+
     library: str
     algorithm: str
     seed: int
     seconds: float
+    cpu_seconds: float
     evaluation: float
 
-    @property
-    def steps_per_second(self) -> float:
-        return STEPS / self.seconds
+
+def timed(library: str, algorithm: str, seed: int, train: Callable[[], Any]) -> Measure:
+    wall, cpu = time.perf_counter(), time.process_time()
+    policy = train()
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    score = evaluate(policy, ENV, n_episodes=EVAL_EPISODES, seed=EVAL_SEED).mean
+    return Measure(library, algorithm, seed, wall, cpu, score)
+
+
+def train_sb3(algorithm: str, seed: int) -> SB3Actor:
+    model = sb3(algorithm, seed)
+    model.learn(STEPS)
+    return SB3Actor(model)
+
+
+def train_ours(algorithm: str, seed: int) -> Any:
+    train, config = ours(algorithm)
+    return train(ENV, config, steps=STEPS, seed=seed).policy
 
 
 def measure(algorithm: str, seed: int) -> tuple[Measure, Measure]:
-    model = sb3(algorithm, seed)
-    started = time.perf_counter()
-    model.learn(STEPS)
-    seconds = time.perf_counter() - started
-    score = evaluate(SB3Actor(model), ENV, n_episodes=EVAL_EPISODES, seed=EVAL_SEED).mean
-    theirs = Measure("sb3", algorithm, seed, seconds, score)
-    train, config = ours(algorithm)
-    started = time.perf_counter()
-    result = train(ENV, config, steps=STEPS, seed=seed)
-    seconds = time.perf_counter() - started
-    score = evaluate(result.policy, ENV, n_episodes=EVAL_EPISODES, seed=EVAL_SEED).mean
-    return Measure("sdm", algorithm, seed, seconds, score), theirs
+    """Both libraries on one seed; who goes first alternates with the seed, so that a drift
+    of the machine's load does not favour either."""
+    runs = {
+        "sdm": lambda: timed("sdm", algorithm, seed, lambda: train_ours(algorithm, seed)),
+        "sb3": lambda: timed("sb3", algorithm, seed, lambda: train_sb3(algorithm, seed)),
+    }
+    order = ["sb3", "sdm"] if seed % 2 == 0 else ["sdm", "sb3"]
+    done = {name: runs[name]() for name in order}
+    return done["sdm"], done["sb3"]
 
 
 def main() -> None:
@@ -169,28 +187,34 @@ def report(algorithms: list[str], seeds: int, json_path: str | None) -> None:
             mine, theirs = measure(algorithm, seed)
             rows += [mine, theirs]
             print(
-                f"{algorithm} seed {seed}: sdm {mine.seconds:6.1f} s return {mine.evaluation:6.1f}"
-                f" | sb3 {theirs.seconds:6.1f} s return {theirs.evaluation:6.1f}"
-                f" | time ratio {mine.seconds / theirs.seconds:.2f}",
+                f"{algorithm} seed {seed}: sdm {mine.seconds:6.1f} s (cpu {mine.cpu_seconds:6.1f})"
+                f" return {mine.evaluation:6.1f} | sb3 {theirs.seconds:6.1f} s"
+                f" (cpu {theirs.cpu_seconds:6.1f}) return {theirs.evaluation:6.1f}"
+                f" | ratio {mine.seconds / theirs.seconds:.2f}"
+                f" (cpu {mine.cpu_seconds / theirs.cpu_seconds:.2f})",
                 flush=True,
             )
     print(f"\n{ENV}, {STEPS} steps, {EVAL_EPISODES} evaluation episodes per policy, 1 torch thread")
-    print(f"{'algo':5} {'lib':4} {'return':>16} {'seconds':>8} {'steps/s':>8} {'ratio':>6}")
+    print(
+        f"{'algo':5} {'lib':4} {'return (95% CI)':>17} {'wall s':>7} {'cpu s':>7}"
+        f" {'steps/s':>8} {'wall ratio':>10} {'cpu ratio':>9}  seeds >= 475"
+    )
     for algorithm in dict.fromkeys(row.algorithm for row in rows):
         by_library = {
             library: [row for row in rows if row.algorithm == algorithm and row.library == library]
             for library in ("sdm", "sb3")
         }
-        sb3_seconds = float(np.mean([row.seconds for row in by_library["sb3"]]))
+        sb3_wall = float(np.mean([row.seconds for row in by_library["sb3"]]))
+        sb3_cpu = float(np.mean([row.cpu_seconds for row in by_library["sb3"]]))
         for library, measures in by_library.items():
             score = summarize(np.array([row.evaluation for row in measures]))
-            seconds = float(np.mean([row.seconds for row in measures]))
-            ratio = seconds / sb3_seconds
+            wall = float(np.mean([row.seconds for row in measures]))
+            cpu = float(np.mean([row.cpu_seconds for row in measures]))
             reached = sum(row.evaluation >= 475 for row in measures)
             print(
-                f"{algorithm:5} {library:4} {score.mean:8.1f} +/- {score.half_width:5.1f}"
-                f" {seconds:8.1f} {STEPS / seconds:8.0f} {ratio:6.2f}"
-                f"   {reached}/{len(measures)} seeds >= 475"
+                f"{algorithm:5} {library:4} {score.mean:7.1f} +/- {score.half_width:5.1f}"
+                f" {wall:7.1f} {cpu:7.1f} {STEPS / wall:8.0f} {wall / sb3_wall:10.2f}"
+                f" {cpu / sb3_cpu:9.2f}  {reached}/{len(measures)}"
             )
     if json_path:
         with open(json_path, "w") as file:

@@ -153,15 +153,10 @@ def _train(
         episodes = collect_episodes(
             envs, actor_np, config.episodes_per_update, rng, seed=seeds.env + update
         )
-        batch = Transitions(
-            *(
-                np.concatenate([getattr(e, name) for e in episodes])
-                for name in ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
-            )
-        )
+        batch = Transitions.concatenate(episodes)
         for e in episodes:
             env_steps += len(e)
-            log.record(np.array([e.rewards.sum()]), np.array([True]), env_steps)
+            log.add(env_steps, float(e.rewards.sum()), len(e))
         obs, next_obs = as_tensor(batch.obs), as_tensor(batch.next_obs)
         actions = as_tensor(batch.actions)
 

@@ -114,6 +114,13 @@ class Transitions:
                 yield self[start:end]
             start = end
 
+    @classmethod
+    def concatenate(cls, batches: list[Transitions]) -> Transitions:
+        """The rows of ``batches`` one after the other (e.g. whole episodes into one batch)."""
+        return cls(
+            **{f.name: np.concatenate([getattr(b, f.name) for b in batches]) for f in fields(cls)}
+        )
+
     def __getitem__(self, rows: slice) -> Transitions:
         return Transitions(**{f.name: getattr(self, f.name)[rows] for f in fields(self)})
 

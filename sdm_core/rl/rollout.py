@@ -105,11 +105,15 @@ class EpisodeLog:
         if not dones.any():
             return
         for i in np.flatnonzero(dones):
-            self.steps.append(env_steps)
-            self.returns.append(float(self.running_return[i]))
-            self.lengths.append(int(self.running_length[i]))
+            self.add(env_steps, float(self.running_return[i]), int(self.running_length[i]))
         self.running_return[dones] = 0.0
         self.running_length[dones] = 0
+
+    def add(self, env_steps: int, episode_return: float, length: int) -> None:
+        """One finished episode."""
+        self.steps.append(env_steps)
+        self.returns.append(episode_return)
+        self.lengths.append(length)
 
     def recent_mean(self, episodes: int = 20) -> float:
         """The mean return of the last ``episodes`` finished episodes (NaN before any)."""
