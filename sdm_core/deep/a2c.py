@@ -26,6 +26,7 @@ from sdm_core.deep.common import (
     TrainResult,
     check_positive,
     check_unit,
+    clip_grad_norm,
     finish,
     linear_schedule,
     set_learning_rate,
@@ -76,7 +77,7 @@ def _train(
     started = time.perf_counter()
     run = start(env, config, seed)
     actor, critic, buffer = run.actor, run.critic, run.buffer
-    params = [*actor.parameters(), *critic.parameters()]
+    params = [p for p in (*actor.parameters(), *critic.parameters()) if p.numel()]
     optimizer = torch.optim.RMSprop(
         params, lr=config.learning_rate, alpha=config.rms_alpha, eps=config.rms_eps, foreach=True
     )
@@ -107,7 +108,7 @@ def _train(
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if config.max_grad_norm is not None:
-            torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)
+            clip_grad_norm(params, config.max_grad_norm)
         optimizer.step()
         if progress is not None and (update % report_every == 0 or update == n_updates - 1):
             progress(run.rollout.env_steps, run.rollout.episodes.recent_mean())

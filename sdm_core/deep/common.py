@@ -162,6 +162,15 @@ def start(env: EnvSource, config: Any, seed: int) -> Run:
     )
 
 
+def clip_grad_norm(params: list[nn.Parameter], max_norm: float) -> None:
+    """Scale the gradients of ``params`` so that their global L2 norm is at most ``max_norm``
+    (notes §4.7.1): ``torch.nn.utils.clip_grad_norm_``'s rule in two fused calls, without its
+    per-call bookkeeping, which costs more than the arithmetic on networks this small."""
+    grads = [p.grad for p in params if p.grad is not None]
+    norm = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads)))
+    torch._foreach_mul_(grads, torch.clamp(max_norm / (norm + 1e-6), max=1.0))
+
+
 def linear_schedule(initial: float, progress: float, anneal: bool) -> float:
     """``initial * (1 - progress)`` when annealing (progress in [0, 1]), else ``initial``."""
     return initial * (1.0 - progress) if anneal else initial

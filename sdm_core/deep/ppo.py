@@ -29,6 +29,7 @@ from sdm_core.deep.common import (
     TrainResult,
     check_positive,
     check_unit,
+    clip_grad_norm,
     finish,
     linear_schedule,
     set_learning_rate,
@@ -72,6 +73,17 @@ class Config(CodeLevel):
             raise ValueError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
 
 
+def minibatches(
+    batch: int, batch_size: int, rng: np.random.Generator
+) -> list[slice] | list[torch.Tensor]:
+    """One epoch's minibatch rows: shuffled chunks of ``batch_size``, or the whole batch as it
+    is when one minibatch holds it all (a full-batch gradient does not depend on the order)."""
+    if batch_size >= batch:
+        return [slice(None)]
+    order = torch.from_numpy(rng.permutation(batch))
+    return [order[first : first + batch_size] for first in range(0, batch, batch_size)]
+
+
 def train(
     env: EnvSource,
     config: Config | None = None,
@@ -91,7 +103,7 @@ def _train(
     started = time.perf_counter()
     run = start(env, config, seed)
     actor, critic, buffer = run.actor, run.critic, run.buffer
-    params = [*actor.parameters(), *critic.parameters()]
+    params = [p for p in (*actor.parameters(), *critic.parameters()) if p.numel()]
     optimizer = torch.optim.Adam(params, lr=config.learning_rate, eps=config.adam_eps, fused=True)
     shuffle = np.random.default_rng(run.seeds.policy.spawn(1)[0])
     batch = config.n_envs * config.n_steps
@@ -121,14 +133,12 @@ def _train(
 
         # 2. n_epochs passes of minibatch steps on the surrogate objective.
         for _ in range(config.n_epochs):
-            order = torch.from_numpy(shuffle.permutation(batch))
-            for first in range(0, batch, config.batch_size):
-                rows = order[first : first + config.batch_size]
+            for rows in minibatches(batch, config.batch_size, shuffle):
                 out = actor(obs[rows])
                 log_ratio = actor.log_prob(out, actions[rows]) - old_log_prob[rows]
                 ratio = log_ratio.exp()  # c_t
                 A = A_all[rows]
-                if config.normalize_advantage and len(rows) > 1:
+                if config.normalize_advantage and len(A) > 1:
                     A = (A - A.mean()) / (A.std() + 1e-8)
                 if config.objective == "clip":
                     surrogate = torch.min(ratio * A, ratio.clamp(1 - eps, 1 + eps) * A).mean()
@@ -148,7 +158,7 @@ def _train(
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 if config.max_grad_norm is not None:
-                    torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)
+                    clip_grad_norm(params, config.max_grad_norm)
                 optimizer.step()
 
         # 3. Adapt the KL penalty's beta (notes §4.6.3).

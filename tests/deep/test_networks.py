@@ -8,6 +8,7 @@ import math
 import torch
 from torch.distributions import Categorical, Normal, kl_divergence
 
+from sdm_core.deep.common import clip_grad_norm
 from sdm_core.deep.networks import Actor, linear_layers
 from sdm_core.rl.spaces import ActionSpec, ObsEncoding
 
@@ -53,3 +54,18 @@ def test_orthogonal_init_gives_orthogonal_weights_with_the_stated_gains() -> Non
     torch.testing.assert_close(W @ W.T, 2.0 * torch.eye(64), atol=1e-4, rtol=0)  # gain sqrt 2
     assert math.isclose(float(output.weight.detach().norm(dim=1).max()), 0.01, rel_tol=1e-4)
     assert all(float(layer.bias.detach().abs().max()) == 0.0 for layer in linear_layers(actor.net))
+
+
+def test_gradient_clipping_matches_torch_and_leaves_small_gradients_alone() -> None:
+    torch.manual_seed(3)
+    params = [torch.nn.Parameter(torch.randn(5, 3)), torch.nn.Parameter(torch.randn(3))]
+    reference = [torch.nn.Parameter(p.detach().clone()) for p in params]
+    for scale in (10.0, 0.01):  # above the bound, then below it
+        for p, q in zip(params, reference, strict=True):
+            p.grad = scale * torch.ones_like(p)
+            q.grad = scale * torch.ones_like(q)
+        clip_grad_norm(params, 0.5)
+        torch.nn.utils.clip_grad_norm_(reference, 0.5)
+        for p, q in zip(params, reference, strict=True):
+            assert p.grad is not None and q.grad is not None
+            torch.testing.assert_close(p.grad, q.grad)

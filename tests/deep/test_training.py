@@ -198,11 +198,14 @@ ZOO = {
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", sorted(ZOO))
-def test_ppo_and_trpo_learn_cartpole_with_the_zoo_settings_in_a_smaller_budget(name: str) -> None:
-    """The zoo's settings for 40k of their 100k steps, one seed: past 150 mean evaluation
-    return (a random policy gets ~22; the full budget reaches 500 on 3 seeds in the
-    benchmark). Annealing runs over the 40k steps, so the run is a complete, shorter schedule."""
+@pytest.mark.parametrize(("name", "bound"), [("ppo", 300.0), ("trpo", 150.0)])
+def test_ppo_and_trpo_learn_cartpole_with_the_zoo_settings_in_a_smaller_budget(
+    name: str, bound: float
+) -> None:
+    """The zoo's settings for 20k of their 100k steps (annealing over the 20k), one seed. This
+    run reaches 500 (PPO) and 307 (TRPO) on 10 evaluation episodes, a random policy ~22; the
+    bounds leave room for other platforms' float rounding. The full budget's claim (475 on at
+    least 2 of 3 seeds) is measured by benchmarks/rl.py."""
     module, config = ZOO[name]
-    result = module.train("CartPole-v1", config, steps=40_000, seed=0)
-    assert evaluate(result.policy, "CartPole-v1", n_episodes=10, seed=1).mean >= 150
+    result = module.train("CartPole-v1", config, steps=20_000, seed=0)
+    assert evaluate(result.policy, "CartPole-v1", n_episodes=10, seed=1).mean >= bound
