@@ -44,7 +44,8 @@ class Transitions:
         next_obs: ``(n, *obs_shape)`` observations after each step (the final observation when
             the episode ended there).
         terminated: ``(n,)`` the episode ended in a terminal state.
-        truncated: ``(n,)`` a time limit cut the episode (never together with ``terminated``).
+        truncated: ``(n,)`` a time limit cut the episode. Both flags may be set (a terminal
+            state reached on the limit's last step, as Gymnasium allows): terminal wins.
     """
 
     obs: NDArray[Any]
@@ -91,8 +92,6 @@ class Transitions:
             )
         if not np.isfinite(arrays["rewards"]).all():
             raise ValueError("rewards must contain only finite numbers")
-        if np.any(arrays["terminated"] & arrays["truncated"]):
-            raise ValueError("a step is terminated or truncated, never both")
         for name, array in arrays.items():
             object.__setattr__(self, name, array)
 

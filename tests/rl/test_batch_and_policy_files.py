@@ -52,7 +52,7 @@ def test_transitions_round_trip_through_npz(tmp_path: Path) -> None:
         ({"rewards": np.zeros(4)}, "one row per step"),
         ({"next_obs": np.zeros((5, 2))}, "same shape"),
         ({"rewards": np.array([0, 0, np.nan, 0, 0])}, "finite"),
-        ({"truncated": np.array([0, 0, 1, 0, 0])}, "never both"),
+        ({"actions": np.zeros((5, 2, 2))}, "actions must be"),
     ],
 )
 def test_transitions_reject_inconsistent_arrays(

@@ -75,6 +75,15 @@ def test_reward_to_go_stops_at_terminal_and_bootstraps_at_truncation() -> None:
     assert whole_returns(r, term, trunc, 0.5, V_next).tolist() == [1.5, 1.5, 6.0, 11.0]
 
 
+def test_a_terminal_state_on_the_time_limit_is_terminal() -> None:
+    """Gymnasium may flag a step both terminated and truncated (CartPole's pole falling on step
+    500): the state is terminal, nothing is bootstrapped."""
+    r, both = np.array([1.0, 1.0]), np.array([False, True])
+    assert reward_to_go(r, both, both, 0.5, np.array([8.0, 8.0])).tolist() == [1.5, 1.0]
+    A = gae(r, np.zeros(2), np.array([0.0, 8.0]), both, both, 0.5, 1.0)
+    assert A.tolist() == [1.5, 1.0]
+
+
 def test_n_step_returns_count_n_rewards_then_the_value_and_stop_at_episode_ends() -> None:
     r = np.array([1.0, 2.0, 3.0, 4.0])
     V_next = np.array([10.0, 20.0, 30.0, 40.0])
