@@ -198,14 +198,17 @@ ZOO = {
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("name", "bound"), [("ppo", 300.0), ("trpo", 150.0)])
+@pytest.mark.parametrize(
+    ("name", "steps", "bound"), [("ppo", 30_000, 300.0), ("trpo", 20_000, 150.0)]
+)
 def test_ppo_and_trpo_learn_cartpole_with_the_zoo_settings_in_a_smaller_budget(
-    name: str, bound: float
+    name: str, steps: int, bound: float
 ) -> None:
-    """The zoo's settings for 20k of their 100k steps (annealing over the 20k), one seed. This
-    run reaches 500 (PPO) and 307 (TRPO) on 10 evaluation episodes, a random policy ~22; the
-    bounds leave room for other platforms' float rounding. The full budget's claim (475 on at
-    least 2 of 3 seeds) is measured by benchmarks/rl.py."""
+    """The zoo's settings for a fifth to a third of their 100k steps (annealing over the
+    shorter run), one seed: PPO reaches 500 at 30k (seeds 0 and 1; at 20k it swings between 177
+    and 500 with the float rounding of the update), TRPO 307 at 20k, on 10 evaluation episodes;
+    a random policy gets ~22. The full budget's claim (475 on at least 2 of 3 seeds) is measured
+    by benchmarks/rl.py."""
     module, config = ZOO[name]
-    result = module.train("CartPole-v1", config, steps=20_000, seed=0)
+    result = module.train("CartPole-v1", config, steps=steps, seed=0)
     assert evaluate(result.policy, "CartPole-v1", n_episodes=10, seed=1).mean >= bound
