@@ -169,6 +169,44 @@ def measure(algorithm: str, seed: int) -> tuple[Measure, Measure]:
     return done["sdm"], done["sb3"]
 
 
+def a2c_gradient_gap() -> float:
+    """Largest difference between this project's A2C gradient and SB3's on the same weights and
+    the same batch: the two implement one loss, so what differs between them is speed and the
+    random streams."""
+    from stable_baselines3 import A2C
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sdm_core.deep.networks import Actor, critic, linear_layers
+    from sdm_core.rl.spaces import ActionSpec, ObsEncoding
+
+    policy = A2C("MlpPolicy", make_vec_env(ENV, n_envs=8, seed=0), seed=0, device="cpu").policy
+    encoding = ObsEncoding("box", 4, (4,))
+    actor = Actor(encoding, ActionSpec("discrete", 2), [64, 64])
+    value = critic(encoding, [64, 64], "tanh", True)
+    layers = (
+        *policy.mlp_extractor.policy_net,
+        policy.action_net,
+        *policy.mlp_extractor.value_net,
+        policy.value_net,
+    )
+    theirs = [m for m in layers if isinstance(m, torch.nn.Linear)]
+    mine = [*linear_layers(actor.net), *linear_layers(value)]
+    with torch.no_grad():
+        for ours_layer, their_layer in zip(mine, theirs, strict=True):
+            ours_layer.weight.copy_(their_layer.weight)
+            ours_layer.bias.copy_(their_layer.bias)
+    generator = torch.Generator().manual_seed(0)
+    obs, A, R = (torch.randn(40, *shape, generator=generator) for shape in ((4,), (), ()))
+    actions = torch.randint(2, (40,), generator=generator)
+    values, log_prob, _ = policy.evaluate_actions(obs, actions)
+    their_loss = -(A * log_prob).mean() + 0.5 * (values.flatten() - R).pow(2).mean()
+    our_loss = -(actor.log_prob(actor(obs), actions) * A).mean()
+    our_loss = our_loss + 0.5 * (value(obs)[:, 0] - R).pow(2).mean()
+    their_grads = torch.autograd.grad(their_loss, [m.weight for m in theirs])
+    our_grads = torch.autograd.grad(our_loss, [m.weight for m in mine])
+    return max(float((a - b).abs().max()) for a, b in zip(our_grads, their_grads, strict=True))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--algo", action="append", choices=["ppo", "a2c", "trpo"])
@@ -182,6 +220,10 @@ def main() -> None:
 
 def report(algorithms: list[str], seeds: int, json_path: str | None) -> None:
     rows: list[Measure] = []
+    if "a2c" in algorithms:
+        print(
+            f"A2C gradient, ours vs SB3's on the same weights and batch: {a2c_gradient_gap():.1e}"
+        )
     for algorithm in algorithms:
         for seed in range(seeds):
             mine, theirs = measure(algorithm, seed)
