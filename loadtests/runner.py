@@ -107,7 +107,7 @@ def check_options(options: LoadtestOptions) -> None:
                 "--workers is for the service started here; leave it out with --host"
             )
     if importlib.util.find_spec("locust") is None:
-        raise LoadtestError("locust is not installed: pip install '.[loadtest]' from the sdm checkout")
+        raise LoadtestError("locust is not installed: pip install '.[loadtest]' (in the checkout)")
 
 
 def run_loadtest(options: LoadtestOptions, echo: Callable[[str], None] = print) -> LoadtestResult:

@@ -27,9 +27,10 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from sdm_core.envs import SEQUENTIAL_ENVS
 from sdm_core.rl.algorithms import ALGORITHMS, load, make_config
 from sdm_core.rl.curves import LearningCurve, plot_learning_curve
-from sdm_core.rl.vec_env import SDM_ENVS, make_env
+from sdm_core.rl.vec_env import make_env
 from sdm_core.usage import fail
 
 
@@ -70,7 +71,7 @@ def train_command(
     env: Annotated[
         str,
         typer.Option(
-            help=f"A Gymnasium id (e.g. CartPole-v1) or an sdm env ({', '.join(SDM_ENVS)})."
+            help=f"A Gymnasium id (e.g. CartPole-v1) or an sdm env ({', '.join(SEQUENTIAL_ENVS)})."
         ),
     ] = "CartPole-v1",
     steps: Annotated[int, typer.Option(help="Environment steps per seed.")] = 100_000,

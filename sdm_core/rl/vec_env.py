@@ -14,8 +14,9 @@ The final observation is what a time limit needs: a truncated episode did not re
 state, so its last step's target is ``r + gamma V(final_obs)``, not ``r`` (Pardo et al. 2018).
 Treating it as terminal teaches the critic that states near the limit are worth nothing.
 
-``make_env(name)`` builds one environment: an sdm environment by name (:data:`SDM_ENVS`) or any
-Gymnasium id; :func:`make_vec_env` builds ``N`` of them in a ``SyncVectorEnv``.
+``make_env(name)`` builds one environment: an sdm sequential environment by name
+(:data:`sdm_core.envs.SEQUENTIAL_ENVS`) or any Gymnasium id; :func:`make_vec_env` builds ``N``
+of them in a ``SyncVectorEnv``.
 
 Example:
     >>> envs = make_vec_env("CartPole-v1", n_envs=2)
@@ -36,12 +37,9 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv
 from numpy.typing import NDArray
 
-from sdm_core.envs import LandingPageMDP
+from sdm_core.envs import ENVS, SEQUENTIAL_ENVS
 from sdm_core.learner import BoolArray, FloatArray
 from sdm_core.rl.spaces import ActionSpec, Float32Array, ObsEncoding
-
-#: Environments of sdm that ``--env`` accepts by name, besides every Gymnasium id.
-SDM_ENVS: dict[str, Callable[[], gymnasium.Env[Any, Any]]] = {"landing-mdp": LandingPageMDP}
 
 EnvSource = str | Callable[[], gymnasium.Env[Any, Any]]
 
@@ -50,13 +48,14 @@ def make_env(env: EnvSource) -> gymnasium.Env[Any, Any]:
     """An sdm environment by name, any registered Gymnasium id, or a factory's environment."""
     if callable(env):
         return env()
-    if env in SDM_ENVS:
-        return SDM_ENVS[env]()
+    if env in SEQUENTIAL_ENVS:
+        env_class: Callable[[], gymnasium.Env[Any, Any]] = ENVS[env].factory
+        return env_class()
     try:
         return gymnasium.make(env)
     except gymnasium.error.Error as error:
         raise ValueError(
-            f"unknown environment {env!r}: not an sdm environment ({', '.join(SDM_ENVS)}) "
+            f"unknown environment {env!r}: not an sdm environment ({', '.join(SEQUENTIAL_ENVS)}) "
             f"nor a registered Gymnasium id ({error})"
         ) from None
 
@@ -83,10 +82,17 @@ class VecStep:
 
 
 class VecEnv:
-    """A Gymnasium ``VectorEnv`` with same-step autoreset semantics and encoded observations."""
+    """A Gymnasium ``VectorEnv`` with same-step autoreset semantics and encoded observations.
+
+    An environment whose time limit is part of its MDP (``truncation_is_terminal``, e.g. the
+    landing-page MDP's session length, notes §3) reports its last step as terminated: nothing
+    follows it to bootstrap from.
+    """
 
     def __init__(self, env: VectorEnv[Any, Any, Any]) -> None:
         self.env = env
+        first = env.envs[0].unwrapped if isinstance(env, SyncVectorEnv) else None
+        self.truncation_is_terminal = bool(getattr(first, "truncation_is_terminal", False))
         self.num_envs = env.num_envs
         self.mode = AutoresetMode(env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP))
         self.obs_encoding = ObsEncoding.of(env.single_observation_space)
@@ -101,6 +107,8 @@ class VecEnv:
         """One step of every sub-environment with ``actions`` (continuous ones clipped)."""
         obs, rewards, terminated, truncated, info = self.env.step(self.action_spec.to_env(actions))
         done = terminated | truncated
+        if self.truncation_is_terminal:
+            terminated, truncated = done, np.zeros_like(truncated)
         encoded = self.obs_encoding.encode(obs, check=False)
         final_obs = encoded
         if done.any():

@@ -114,3 +114,17 @@ def test_discrete_observations_are_one_hot() -> None:
     envs = make_vec_env("landing-mdp", n_envs=2)
     obs = envs.reset(seed=0)
     assert obs.shape == (2, 126) and obs.sum(axis=1).tolist() == [1.0, 1.0]
+
+
+def test_the_landing_mdps_session_end_is_terminal_not_a_time_limit() -> None:
+    """The landing-page MDP's horizon is part of the MDP (notes §3.3): the step that reaches it
+    comes out terminated, so no learner bootstraps past the end of a session."""
+    envs = make_vec_env("landing-mdp", n_envs=4)
+    envs.reset(seed=0)
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(200):
+        step = envs.step(rng.integers(envs.action_spec.n, size=4))
+        assert not step.truncated.any()
+        ends += int(step.terminated.sum())
+    assert ends > 0
