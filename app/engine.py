@@ -32,7 +32,7 @@ from app.store.redis_store import (
     RedisStore,
     RewardStatus,
 )
-from sdm_core.learner import Decision, DiscretePolicy
+from sdm_core.learner import BoolArray, Decision, DiscretePolicy, FloatArray, sample_index
 
 log = logging.getLogger("sdm.engine")
 
@@ -57,6 +57,19 @@ class CachedPolicy:
     epoch: str
     revision: int
     checked_at: float
+    #: A context-free policy's distribution over all arms, computed once per model version
+    #: (it is the same for every decision until the model moves).
+    free_probabilities: FloatArray | None = None
+
+    def select(self, x: np.ndarray | None, draw: EventDraw, eligible: BoolArray | None) -> Decision:
+        """The policy's decision, its distribution reused when it depends on nothing."""
+        if eligible is not None or self.policy.observes != "nothing":
+            return self.policy.select(x, draw, eligible)
+        if self.free_probabilities is None:
+            self.free_probabilities = self.policy.probabilities()
+        p = self.free_probabilities
+        arm = sample_index(p, draw)
+        return Decision(arm=arm, propensity=float(p[arm]), probabilities=p)
 
 
 class DecisionEngine:
@@ -130,7 +143,7 @@ class DecisionEngine:
         x = context_vector(request.context, config)
         eligible = eligible_mask(config, request.excluded_arms)
         event_id = request.event_id or uuid.uuid4().hex
-        decision = cached.policy.select(x, EventDraw(event_id), eligible)
+        decision = cached.select(x, EventDraw(event_id), eligible)
         record = decision_record(cached, event_id, decision, request, context=request.context)
         learned_x = None
         if config.observes == "context" and x is not None:

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from pydantic import ValidationError
 from redis.exceptions import (
     BusyLoadingError,
     ConnectionError,
@@ -124,43 +126,46 @@ def field_of(location: tuple[Any, ...] | list[Any]) -> str:
     return text or "body"
 
 
+def validation_problem(errors: Sequence[Any]) -> ProblemError:
+    """The 422 of a request that does not validate, naming its first offending field."""
+    first = errors[0] if errors else {}
+    field = field_of(first.get("loc", ()))
+    return bad_input(f"{field}: {first.get('msg', 'invalid')}", field)
+
+
+def problem_for(error: Exception) -> ProblemError:
+    """The problem document answering ``error`` (an unexpected one is logged: a 500)."""
+    if isinstance(error, ProblemError):
+        return error
+    if isinstance(error, PolicyNotFoundError):
+        return policy_not_found(error.args[0])
+    if isinstance(error, RequestValidationError | ValidationError):
+        return validation_problem(error.errors())
+    if isinstance(error, StarletteHTTPException):
+        return ProblemError(error.status_code, str(error.detail), str(error.detail))
+    if isinstance(error, OSError) or (isinstance(error, RedisError) and redis_unavailable(error)):
+        return storage_unavailable()
+    log.error("internal error", exc_info=error)
+    return ProblemError(
+        500, "Internal error", "the service failed on this request; its log says why"
+    )
+
+
 def install(app: FastAPI) -> None:
     """Answer every error of the service as a problem document (Personalizer's error body on
     its routes)."""
 
-    @app.exception_handler(ProblemError)
-    async def on_problem(request: Request, error: ProblemError) -> JSONResponse:
-        return error.answer(request)
+    async def on_error(request: Request, error: Exception) -> JSONResponse:
+        return problem_for(error).answer(request)
 
-    @app.exception_handler(RequestValidationError)
-    async def on_validation(request: Request, error: RequestValidationError) -> JSONResponse:
-        first = error.errors()[0]
-        field = field_of(first.get("loc", ()))
-        return bad_input(f"{field}: {first.get('msg', 'invalid')}", field).answer(request)
-
-    @app.exception_handler(StarletteHTTPException)
-    async def on_http(request: Request, error: StarletteHTTPException) -> JSONResponse:
-        detail = str(error.detail)
-        return ProblemError(error.status_code, detail, detail).answer(request)
-
-    @app.exception_handler(PolicyNotFoundError)
-    async def on_missing_policy(request: Request, error: PolicyNotFoundError) -> JSONResponse:
-        return policy_not_found(error.args[0]).answer(request)
-
-    async def on_redis_down(request: Request, error: Exception) -> JSONResponse:
-        return storage_unavailable().answer(request)
-
-    for redis_error in (ConnectionError, TimeoutError, BusyLoadingError, OSError):
-        app.add_exception_handler(redis_error, on_redis_down)
-
-    @app.exception_handler(ResponseError)
-    async def on_redis_error(request: Request, error: ResponseError) -> JSONResponse:
-        if redis_unavailable(error):
-            return storage_unavailable().answer(request)
-        return await on_bug(request, error)
-
-    @app.exception_handler(Exception)
-    async def on_bug(request: Request, error: Exception) -> JSONResponse:
-        log.error("internal error on %s %s", request.method, request.url.path, exc_info=error)
-        detail = "the service failed on this request; its log says why"
-        return ProblemError(500, "Internal error", detail).answer(request)
+    handled: tuple[type[Exception], ...] = (
+        ProblemError,
+        RequestValidationError,
+        StarletteHTTPException,
+        PolicyNotFoundError,
+        RedisError,
+        OSError,
+        Exception,
+    )
+    for kind in handled:
+        app.add_exception_handler(kind, on_error)

@@ -1,4 +1,5 @@
-"""The FastAPI application: ``create_app()`` builds it (``uvicorn --factory app.main:create_app``).
+"""The service's ASGI application: ``create_app()`` builds it (``uvicorn --factory
+app.main:create_app``).
 
 Settings come from ``SDM_*`` environment variables (``app/settings.py``). Without
 ``SDM_REDIS_URL`` the app starts an embedded Redis in ``SDM_DATA_DIR``; ``sdm serve`` starts that
@@ -15,12 +16,14 @@ import os
 from collections.abc import AsyncIterator
 
 from fastapi import FastAPI
+from starlette.types import ASGIApp
 from threadpoolctl import threadpool_limits
 
 import sdm_core
 from app import errors
 from app.api import decisions, evaluate, events, health, policies, rewards
 from app.engine import DecisionEngine
+from app.hotpath import HotPath
 from app.lifecycle import PARENT_PID, DataDirLock, die_with_parent_process
 from app.middleware import Gate
 from app.personalizer import routes as personalizer
@@ -29,6 +32,7 @@ from app.settings import Settings
 from app.store.embedded import EmbeddedRedis
 from app.store.redis_store import RedisStore
 from app.sweeper import Sweeper
+from sdm_core.features import hasher
 
 DESCRIPTION = """
 Decisions for applications: ask **decide** which arm (landing page, layout, offer) to show for a
@@ -44,7 +48,9 @@ existing Personalizer clients can point here.
 """
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None) -> ASGIApp:
+    """The service: the gate (:mod:`app.middleware`), the hot routes (:mod:`app.hotpath`), then
+    the FastAPI application with every route."""
     if PARENT_PID in os.environ and multiprocessing.parent_process() is not None:
         die_with_parent_process(int(os.environ[PARENT_PID]))  # a worker of sdm serve
     settings = settings or Settings()
@@ -55,6 +61,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # Requests are served one at a time per process, on small matrices: BLAS threads only
         # spin (with 2 threads a Personalizer reward cost 3.9 ms of API CPU instead of 0.8).
         threadpool_limits(limits=1, user_api="blas")
+        # Load the feature hasher (River, seconds of imports) now rather than in the first
+        # request with a dict context.
+        await asyncio.to_thread(hasher, settings.personalizer_context_dim)
         # Served by uvicorn itself with no Redis URL: this process owns the data directory.
         lock = DataDirLock(settings.data_dir) if settings.redis_url is None else None
         embedded = EmbeddedRedis(settings.data_dir) if lock is not None else None
@@ -101,5 +110,4 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     routers = (policies, decisions, rewards, events, evaluate, health)
     for router in (*(module.router for module in routers), *personalizer.routers):
         app.include_router(router)
-    app.add_middleware(Gate, settings=settings)
-    return app
+    return Gate(HotPath(app), settings)

@@ -31,6 +31,8 @@ from app.settings import Settings
 
 #: The scope key under which the request's API key scope is left for the routes.
 KEY_SCOPE = "sdm.scope"
+#: The scope key under which a route served outside the router leaves its template (metrics).
+ROUTE_TEMPLATE = "sdm.route"
 #: Routes that never need a key: liveness and readiness probes.
 PROBES = frozenset({"/healthz", "/readyz"})
 DOCS = frozenset({"/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json"})
@@ -84,8 +86,7 @@ class Gate:
                 return
             await self.pass_on(scope, receive, send_and_note)
         finally:
-            route = scope.get("route")
-            template = getattr(route, "path", "unmatched")
+            template = scope.get(ROUTE_TEMPLATE) or getattr(scope.get("route"), "path", "unmatched")
             method = scope["method"]
             metrics.REQUEST_SECONDS.labels(method=method, route=template).observe(
                 time.perf_counter() - start

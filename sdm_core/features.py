@@ -20,11 +20,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from functools import cache
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
-from river.preprocessing import FeatureHasher
+
+if TYPE_CHECKING:
+    from river.preprocessing import FeatureHasher
 
 HASH_SEED = 0
 
@@ -33,6 +35,10 @@ FeatureValue = float | int | bool | str
 
 @cache
 def hasher(n_features: int) -> FeatureHasher:
+    """River's hasher for ``n_features`` coordinates. River (and the SciPy it imports, seconds
+    of imports) is loaded at the first hashing, not with this module."""
+    from river.preprocessing import FeatureHasher
+
     return FeatureHasher(n_features=n_features, seed=HASH_SEED)
 
 

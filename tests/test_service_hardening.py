@@ -364,7 +364,8 @@ def test_the_event_export_streams_from_a_position(
         assert await store.create_policy(config)
         middle = 0.0
         for i in range(6000):
-            if i == 3000:
+            if i == 3000:  # a time between two entries' milliseconds (the stream ids' unit)
+                await asyncio.sleep(0.01)
                 middle = time.time()
                 await asyncio.sleep(0.01)
             await store.record_decision(config, f"e{i}", i % 2, None, {"event_id": f"e{i}"})

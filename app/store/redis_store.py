@@ -53,14 +53,17 @@ from redis.asyncio import BlockingConnectionPool, Redis
 from redis.asyncio.cluster import RedisCluster
 from redis.asyncio.retry import Retry
 from redis.backoff import NoBackoff
+from redis.commands.core import AsyncScript
 from redis.exceptions import (
     ClusterDownError,
     ConnectionError,
+    NoScriptError,
     RedisClusterUnreachableError,
     SlotNotCoveredError,
 )
 
 from app.policy_config import PolicyConfig
+from app.store.pipelined import PipelinedClient
 
 LUA_DIR = Path(__file__).parent / "lua"
 POLICY_INDEX = "sdm:policies"
@@ -247,8 +250,11 @@ class RedisStore:
         log_cap: int,
         retention_seconds: float,
         max_entry_bytes: int = 65_536,
+        fast: PipelinedClient | None = None,
     ) -> None:
         self.client = client
+        #: The hot commands' client (one pipelined connection), where Redis is a single server.
+        self.fast = fast
         self.log_cap = log_cap
         self.max_entry_bytes = max_entry_bytes
         self.retention_ms = int(retention_seconds * 1000)
@@ -301,10 +307,25 @@ class RedisStore:
                 url, max_connections=max_connections, timeout=10 * timeout, **fail_fast
             )
             client = Redis(connection_pool=pool)
-        return cls(client, log_cap, retention_seconds, max_entry_bytes)
+        fast = (
+            PipelinedClient(url, timeout) if not cluster and PipelinedClient.serves(url) else None
+        )
+        return cls(client, log_cap, retention_seconds, max_entry_bytes, fast)
 
     async def close(self) -> None:
+        if self.fast is not None:
+            self.fast.close()
         await self.client.aclose()
+
+    async def run_script(self, script: AsyncScript, keys: list[str], args: list[Any]) -> Any:
+        """A script of ``lua/`` on the hot path's connection (loaded first if Redis lost it)."""
+        if self.fast is None:
+            return await script(keys=keys, args=args)
+        try:
+            return await self.fast.call("EVALSHA", script.sha, len(keys), *keys, *args)
+        except NoScriptError:
+            await self.fast.call("SCRIPT", "LOAD", script.script)
+            return await self.fast.call("EVALSHA", script.sha, len(keys), *keys, *args)
 
     async def ping(self) -> bool:
         """Whether Redis answers: on a cluster, every primary (each serves some policies)."""
@@ -422,9 +443,11 @@ class RedisStore:
     async def model_version(self, name: str) -> tuple[int, str, int] | None:
         """The model's (version, epoch, revision): a new epoch means a reset or a re-created
         policy, a new revision changed settings (:meth:`update_config`)."""
-        version, epoch, revision = await self.client.hmget(
-            PolicyKeys(name).model, ["version", "epoch", "revision"]
-        )
+        key, fields = PolicyKeys(name).model, ["version", "epoch", "revision"]
+        if self.fast is None:
+            version, epoch, revision = await self.client.hmget(key, fields)
+        else:
+            version, epoch, revision = await self.fast.call("HMGET", key, *fields)
         if version is None:
             return None
         return int(version), text(epoch), int(revision or 0)
@@ -470,11 +493,17 @@ class RedisStore:
         """
         keys = PolicyKeys(config.name)
         wait_ms = int(config.reward_wait_seconds * 1000)
-        answer = {key: value for key, value in decision.items() if key != "context"}
-        entry = json.dumps(decision, allow_nan=False)
+        answer = json.dumps(
+            {key: value for key, value in decision.items() if key != "context"}, allow_nan=False
+        )
+        entry = answer  # the answer and, last, the context: one encoding of each part
+        if "context" in decision:
+            context = json.dumps(decision["context"], allow_nan=False)
+            entry = f'{answer[:-1]}, "context": {context}}}'
         if len(entry) > self.max_entry_bytes:
             raise EntryTooLargeError(len(entry), self.max_entry_bytes)
-        result = await self._decide(
+        result = await self.run_script(
+            self._decide,
             keys=[
                 keys.model,
                 keys.event(event_id),
@@ -489,7 +518,7 @@ class RedisStore:
                 b"" if x is None else pack(x),
                 wait_ms,
                 wait_ms + self.retention_ms,
-                json.dumps(answer, allow_nan=False),
+                answer,
                 entry,
                 self.log_cap,
                 "1" if deferred else "0",
@@ -514,7 +543,8 @@ class RedisStore:
         Returns the outcome and, unless the event is unknown, the index of its arm.
         """
         keys = PolicyKeys(name)
-        result = await self._reward(
+        result = await self.run_script(
+            self._reward,
             keys=[
                 keys.model,
                 keys.event(event_id),
@@ -581,7 +611,8 @@ class RedisStore:
         atomic step, if the session is ready for it (see ``lua/step_decide.lua``)."""
         keys = PolicyKeys(config.name)
         wait_ms = int(config.reward_wait_seconds * 1000)
-        result = await self._step_decide(
+        result = await self.run_script(
+            self._step_decide,
             keys=[
                 keys.model,
                 keys.event(event_id),
@@ -618,7 +649,8 @@ class RedisStore:
         reported before as ``"<reward> <next state or -1>"``.
         """
         keys = PolicyKeys(name)
-        result = await self._step_reward(
+        result = await self.run_script(
+            self._step_reward,
             keys=[
                 keys.model,
                 keys.event(event_id),
