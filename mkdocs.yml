@@ -79,6 +79,7 @@ nav:
       - Dynamic programming: dynamic-programming.md
       - Q-learning: q-learning.md
       - Offline evaluation: offline-evaluation.md
+      - Policy gradients: policy-gradients.md
   - Service:
       - HTTP API: api.md
       - Sessions: sessions.md

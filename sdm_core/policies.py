@@ -31,14 +31,15 @@ from sdm_core.learner import DiscretePolicy
 #: The entry-point group through which other packages add algorithms.
 ENTRY_POINT_GROUP = "sdm.algorithms"
 
-Family = Literal["online", "trainer"]
+#: ``online``: learns one transition at a time (bandits, tabular Q-learning), which the service
+#: serves; ``trained``: a policy trained on rollouts or datasets (``sdm train``), which decides
+#: and can be evaluated but does not learn online.
+Family = Literal["online", "trained"]
 
 
 @dataclass(frozen=True)
 class Entry:
-    """An algorithm: its name, where its class is (``module:Class``), and whether it learns
-    online one transition at a time (a :class:`DiscretePolicy`: bandits, tabular) or is trained
-    on rollouts or datasets."""
+    """An algorithm: its name, where its class is (``module:Class``), and its :data:`Family`."""
 
     name: str
     target: str
@@ -57,6 +58,7 @@ BUILT_IN = (
     Entry("epsilon_greedy", "sdm_core.bandits.epsilon_greedy:EpsilonGreedy"),
     Entry("thompson", "sdm_core.bandits.thompson:ThompsonSampling"),
     Entry("qlearning", "sdm_core.tabular.qlearning:QLearning"),
+    Entry("mlp_categorical", "sdm_core.rl.mlp_policy:CategoricalMLPPolicy", "trained"),
 )
 _added: dict[str, Entry] = {}
 
@@ -87,12 +89,12 @@ def names(family: Family | None = "online") -> list[str]:
     return [name for name, entry in entries().items() if family in (None, entry.family)]
 
 
-def algorithm_class(name: str) -> type[DiscretePolicy]:
-    """The class of online algorithm ``name`` (imported now), or a ``ValueError`` listing the
-    known ones."""
+def algorithm_class(name: str, family: Family | None = "online") -> type[DiscretePolicy]:
+    """The class of algorithm ``name`` of ``family`` (``None``: any; imported now), or a
+    ``ValueError`` listing the known ones."""
     entry = entries().get(name)
-    if entry is None or entry.family != "online":
-        raise ValueError(f"unknown algorithm {name!r}; choose one of {', '.join(names())}")
+    if entry is None or family not in (None, entry.family):
+        raise ValueError(f"unknown algorithm {name!r}; choose one of {', '.join(names(family))}")
     return policy_class(entry.target)
 
 
@@ -137,7 +139,11 @@ def make_policy(algorithm: str, **params: Any) -> DiscretePolicy:
 
 
 def policy_from_dict(data: dict[str, Any]) -> DiscretePolicy:
-    """Rebuild a policy from :meth:`DiscretePolicy.to_dict` output."""
-    policy = make_policy(data["algorithm"], **data["params"])
+    """Rebuild a policy of any family from :meth:`DiscretePolicy.to_dict` output."""
+    cls = algorithm_class(data["algorithm"], family=None)
+    try:
+        policy = cls(**data["params"])
+    except TypeError as error:
+        raise ValueError(f"bad parameters for {data['algorithm']}: {error}") from None
     policy.load_state(data["state"])
     return policy

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from sdm_core.learner import sample_index
+from sdm_core.policies import ALGORITHMS, policy_from_dict
 from sdm_core.rl.batch import Transitions
 from sdm_core.rl.mlp_policy import (
     MLP,
@@ -128,8 +129,8 @@ def test_to_dict_survives_json_and_rebuilds_the_same_policy(tmp_path: Path) -> N
     policy = load_policy(small_policy(tmp_path))
     assert isinstance(policy, CategoricalMLPPolicy)
     data = json.loads(json.dumps(policy.to_dict()))
-    rebuilt = CategoricalMLPPolicy(**data["params"])
-    rebuilt.load_state(data["state"])
+    rebuilt = policy_from_dict(data)  # the registry knows trained policies, as any loader needs
+    assert "mlp_categorical" not in ALGORITHMS  # but never offers them to learn online
     eligible = np.ones((6, 3), bool)
     np.testing.assert_array_equal(
         rebuilt.batch_probabilities(np.arange(6), eligible),
