@@ -160,7 +160,9 @@ class Service:
     def url(self) -> str:
         return f"http://127.0.0.1:{self.port}"
 
-    def start(self, timeout: float = 60.0) -> None:
+    def start(self, timeout: float = 120.0) -> None:
+        """Start ``sdm serve`` and wait until it is ready: a few seconds on a quiet machine, but
+        a busy one (several jobs on two cores) has taken over 60 s to import and start workers."""
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.port = free_port()
         command = serve_command(self.port, self.workers, self.data_dir, self.redis_url)
