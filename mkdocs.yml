@@ -1,5 +1,5 @@
 # The documentation site: `mkdocs serve` to read it locally, `mkdocs build --strict` to build it
-# into site/ (scripts/test does, and tests/test_docs.py checks that it builds without a warning).
+# into site/ (scripts/test does, and tests/service/test_docs.py checks that it builds without a warning).
 site_name: sdm
 site_description: Sequential decision making, as a library and a self-hosted decision service.
 docs_dir: docs

@@ -1,13 +1,33 @@
-"""Fixtures that start real servers: a separate redis-server, a Redis Cluster, and the service
-over HTTP."""
+"""The suite's tiers, and the fixtures that start real servers: a separate redis-server, a Redis
+Cluster, and the service over HTTP.
+
+Tests are grouped by what they need, and each group is a marker (``pytest -m core``):
+
+- ``core`` (``tests/core``, and the library's doctests): the library alone, no server;
+- ``service`` (``tests/service``): the service over HTTP, or its store on a real Redis;
+- ``e2e`` (``tests/e2e``): several processes at once: a cluster, kills and restarts,
+  deployment files, load tests;
+- ``deep`` (``tests/deep``): the torch algorithms (``[deep]`` extra).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
-from tests.servers import RedisCluster, RedisServer, Service, running
+from tests.servers import REPO, RedisCluster, RedisServer, Service, running
+
+TIERS = ("core", "service", "e2e", "deep")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        parts = Path(item.path).relative_to(REPO).parts
+        tier = parts[1] if parts[0] == "tests" else "core"  # sdm_core's doctests
+        if tier in TIERS:
+            item.add_marker(tier)
 
 
 @pytest.fixture(scope="session")

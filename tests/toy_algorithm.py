@@ -1,5 +1,5 @@
 """A toy algorithm, defined outside the library, for the test that an algorithm is one file and
-one registry line (``tests/test_new_algorithm.py``)."""
+one registry line (``tests/service/test_new_algorithm.py``)."""
 
 from __future__ import annotations
 

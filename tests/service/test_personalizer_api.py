@@ -21,7 +21,9 @@ from typer.testing import CliRunner
 from sdm_core.cli import app as cli
 from tests.servers import Service, wait_until
 
-REFERENCE = json.loads((Path(__file__).parent / "data" / "personalizer_reference.json").read_text())
+REFERENCE = json.loads(
+    (Path(__file__).parents[1] / "data" / "personalizer_reference.json").read_text()
+)
 V1 = "/personalizer/v1.0"
 PREVIEW = "?api-version=2022-09-01-preview"
 CLIENT_KEY, ADMIN_KEY = "client-key-1-4f8a2c", "admin-key-1-9b3e7d"

@@ -39,10 +39,14 @@ from app.store.redis_store import (
 from loadtests.processes import free_port
 from sdm_core.bandits import LinUCB
 from tests.calls import decide, reward
+from tests.e2e.test_service_concurrency import (
+    assert_arms_learned_once,
+    assert_close,
+    wait_for_workers,
+)
+from tests.e2e.test_service_faults import assert_unavailable
 from tests.servers import RedisCluster, Service, wait_until
-from tests.test_service_api import assert_problem
-from tests.test_service_concurrency import assert_arms_learned_once, assert_close, wait_for_workers
-from tests.test_service_faults import assert_unavailable
+from tests.service.test_service_api import assert_problem
 
 ARMS = ["a", "b", "c"]
 # Three policies whose slots lie on the three primaries (redis-cli gives each a third of the

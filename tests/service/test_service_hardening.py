@@ -501,7 +501,7 @@ def test_docs_and_metrics_need_a_key_when_keys_are_set(keyed: Service, tmp_path:
 def test_malformed_api_keys_stop_the_service_at_start(
     tmp_path: Path, keys: str, message: str
 ) -> None:
-    from tests.test_service_auth import serve
+    from tests.service.test_service_auth import serve
 
     result = serve(tmp_path, "--port", "1", keys=keys)
     assert result.returncode == 2, result.stderr

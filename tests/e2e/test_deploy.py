@@ -254,7 +254,7 @@ def test_the_build_context_holds_what_copy_needs_and_nothing_local() -> None:
         "app/.sdm/dump.rdb",
         "sdm_core/__pycache__/cli.cpython-311.pyc",
         "app/main.pyc",
-        "tests/test_deploy.py",
+        "tests/e2e/test_deploy.py",
         "benchmarks/results.json",
         "regret.png",
         "sdm.egg-info/PKG-INFO",

@@ -19,7 +19,7 @@ import pytest
 from tests import calls
 from tests.calls import reward
 from tests.servers import Service
-from tests.test_service_api import assert_problem
+from tests.service.test_service_api import assert_problem
 
 ARMS = ["jackets", "watches", "shoes", "offer"]
 

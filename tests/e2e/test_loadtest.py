@@ -16,16 +16,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from loadtests.report import (
-    Check,
-    build_report,
-    check_policy,
-    q_policy_values,
-    read_history,
-    read_stats,
-    session_references,
-    write_report,
-)
+from loadtests.check import Check, check_policy
+from loadtests.locust_stats import read_history, read_stats
+from loadtests.oracle import q_policy_values, session_references
+from loadtests.report import build_report, write_report
 from loadtests.runner import LoadtestOptions, run_loadtest
 from loadtests.scenario import BANDITS, SESSIONS
 from loadtests.tally import ClientView, PolicyTally, read_tallies, write_tallies

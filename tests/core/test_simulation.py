@@ -1,7 +1,7 @@
 """The regret runner: policy specs, seeding, regret of notes §2.1 Eq. 2 and its confidence band.
 
 The environments here are tiny ones defined in this file, so the expected regret is known
-exactly; the registry's environments are exercised by ``tests/test_cli.py``.
+exactly; the registry's environments are exercised by ``tests/core/test_cli.py``.
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ from sdm_core.bandits import EpsilonGreedy, LinUCB
 from sdm_core.cli import app
 from sdm_core.envs import ContextualVisitors, LandingPageMDP
 from tests.servers import Service
-from tests.test_service_api import assert_problem
+from tests.service.test_service_api import assert_problem
 
 ARMS = ["spring-sale", "new-arrivals", "bestsellers"]
 ENV = ContextualVisitors.random(n_pages=3, seed=0, link="linear")
