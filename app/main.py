@@ -18,8 +18,8 @@ from fastapi import FastAPI
 from threadpoolctl import threadpool_limits
 
 import sdm_core
-from app import errors
-from app.api import decisions, evaluate, events, health, policies, rewards
+from app import dashboard, errors
+from app.api import decisions, evaluate, events, health, policies, rewards, series
 from app.engine import DecisionEngine
 from app.lifecycle import PARENT_PID, DataDirLock, die_with_parent_process
 from app.middleware import Gate
@@ -29,6 +29,7 @@ from app.settings import Settings
 from app.store.embedded import EmbeddedRedis
 from app.store.redis_store import RedisStore
 from app.sweeper import Sweeper
+from app.timeseries import Sampler, SeriesSettings
 
 DESCRIPTION = """
 Decisions for applications: ask **decide** which arm (landing page, layout, offer) to show for a
@@ -79,11 +80,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         gc.freeze()
         stop = asyncio.Event()
         sweeper = asyncio.create_task(Sweeper(store, settings).run(stop))
+        sampler = asyncio.create_task(Sampler(store, SeriesSettings()).run(stop))
         try:
             yield
         finally:
             stop.set()
             await sweeper
+            await sampler
             await store.close()
             if embedded is not None:
                 embedded.shutdown()
@@ -95,11 +98,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=sdm_core.__version__,
         description=DESCRIPTION,
         lifespan=lifespan,
+        docs_url=None,  # served from bundled assets by app.dashboard
+        redoc_url=None,
     )
     app.state.settings = settings
     errors.install(app)
-    routers = (policies, decisions, rewards, events, evaluate, health)
+    routers = (policies, decisions, rewards, events, evaluate, series, health)
     for router in (*(module.router for module in routers), *personalizer.routers):
         app.include_router(router)
+    dashboard.install(app)
     app.add_middleware(Gate, settings=settings)
     return app

@@ -34,6 +34,9 @@ KEY_SCOPE = "sdm.scope"
 #: Routes that never need a key: liveness and readiness probes.
 PROBES = frozenset({"/healthz", "/readyz"})
 DOCS = frozenset({"/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json"})
+#: The dashboard's page and assets (no data in them: every data call they make needs a key).
+DASHBOARD = frozenset({"/", "/ui", "/ui/"})
+DASHBOARD_PREFIX = "/ui/static/"
 LOOPBACK_HOSTS = frozenset({"localhost", "127.0.0.1", "::1"})
 UNSAFE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 
@@ -58,7 +61,7 @@ class Gate:
             self.hosts: frozenset[str] | None = frozenset(extra) if extra else None
         else:
             self.hosts = LOOPBACK_HOSTS | {host_name(settings.bind_host)} | extra
-        self.public = set(PROBES)
+        self.public = set(PROBES) | DASHBOARD
         if settings.docs_are_public:
             self.public |= DOCS
         if settings.metrics_are_public:
@@ -115,7 +118,8 @@ class Gate:
                 "accepted from this service's own origin or from non-browser clients",
                 "Origin",
             )
-        if self.settings.keys and scope["path"] not in self.public:
+        path = scope["path"]
+        if self.settings.keys and path not in self.public and not path.startswith(DASHBOARD_PREFIX):
             key = headers.get(b"x-api-key") or headers.get(b"ocp-apim-subscription-key")
             found = self.settings.scope_of(None if key is None else key.decode("latin-1"))
             if found is None:
