@@ -35,7 +35,7 @@ from typing import Any
 
 import httpx
 
-from loadtests import processes
+from loadtests import html_report, processes
 from loadtests.report import build_report, cpu_figures, write_report
 from loadtests.scenario import CONFIG_ENV, TALLY_ENV, RunConfig, Timings, policy_bodies
 from loadtests.tally import read_tallies, tally_files
@@ -43,7 +43,15 @@ from loadtests.tally import read_tallies, tally_files
 HERE = Path(__file__).resolve().parent
 LOCUSTFILE = HERE / "locustfile.py"
 #: Files of a previous run in ``out`` that this run replaces.
-OUTPUTS = ("locust_*.csv", "tally*.json", "report.md", "report.json", "*.png", "*.log")
+OUTPUTS = (
+    "locust_*.csv",
+    "tally*.json",
+    "report.md",
+    "report.json",
+    "report.html",
+    "*.png",
+    "*.log",
+)
 #: Seconds Locust may take beyond ``duration`` (start, stop timeout, visitors in flight).
 LOCUST_GRACE = 150.0
 #: Seconds a stopped user may finish its task in (tasks only start visitors: they are short).
@@ -320,7 +328,7 @@ def measure(
     }
     exploration = {key: float(body.get("exploration", 0.0)) for key, body in bodies.items()}
     report = build_report(run, out, clients, server, cpu, problems, exploration)
-    files = write_report(report, clients, out)
+    files = [*write_report(report, clients, out), html_report.write_html(out)]
     for line in summary_lines(report):
         echo(line)
     echo(f"report: {out / 'report.md'}")
