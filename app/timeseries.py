@@ -234,8 +234,12 @@ class SeriesStore:
             if version is None or n is None or s is None:
                 live.append((counters, None))  # deleted meanwhile
                 continue
-            K = config.n_arms
-            live.append((counters, (int(version), text(epoch), unpack(n, (K,)), unpack(s, (K,)))))
+            try:
+                arms = unpack(n, (config.n_arms,)), unpack(s, (config.n_arms,))
+            except ValueError:  # not this config's shape (changed meanwhile): next round
+                live.append((counters, None))
+                continue
+            live.append((counters, (int(version), text(epoch), *arms)))
         return live
 
     async def latest(self, names: list[str]) -> list[Snapshot | None]:
@@ -345,9 +349,11 @@ class Sampler:
                 s,
                 with_arms=self.settings.max_arms >= K,
             )
-            unchanged = previous is not None and snapshot.same_counts(previous)
-            if unchanged and previous is not None and previous.t // bucket == now // bucket:
-                continue  # nothing new in this bucket: keep its snapshot
+            if previous is not None and previous.t // bucket == now // bucket:
+                if snapshot.same_counts(previous):
+                    continue  # nothing new in this bucket: keep its snapshot
+                # This one replaces the bucket's snapshot: it follows what that one followed.
+                snapshot.previous = previous.previous if snapshot.previous is not None else None
             written[config.name] = snapshot
         if written:
             await self.series.write(written)

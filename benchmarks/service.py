@@ -35,6 +35,12 @@ connections can all land on one of them) and the CPU of Redis's RDB-saving forks
 
 ``--sdm-root`` serves the ``app/`` of another checkout against the same reference, to measure a
 change. The machine is shared and noisy: only ratios measured in the same run mean anything.
+
+``--timeseries off,on`` measures what the dashboard's time series (``app/timeseries.py``) cost:
+each service runs twice, with the sampler off (``SDM_TIMESERIES_INTERVAL_SECONDS=0``) and on at
+``--timeseries-interval`` seconds (the default, 5, or shorter to magnify it), and the summary
+gives the API's and Redis's CPU per decide and per reward with it on over off. The default,
+``--timeseries default``, runs the service as configured (the sampler on at its default).
 """
 
 from __future__ import annotations
@@ -113,9 +119,11 @@ class Server:
         ready_line: str,
         count: int,
         cwd: Path = ROOT,
+        settings: dict[str, str] | None = None,
     ) -> None:
         self.name, self.log, self.ready_line, self.count = name, log, ready_line, count
         env = {k: v for k, v in os.environ.items() if not k.startswith("SDM_")}
+        env.update(settings or {})
         with log.open("wb") as out:
             self.process = subprocess.Popen(
                 command,
@@ -410,6 +418,15 @@ class Options:
     generator_cpu: int | None
     workdir: Path
     sdm_root: Path
+    timeseries: list[str] = field(default_factory=lambda: ["default"])
+    timeseries_interval: float = 5.0
+
+    def timeseries_settings(self, mode: str) -> dict[str, str]:
+        """The service's settings for a ``--timeseries`` mode."""
+        if mode == "default":
+            return {}
+        interval = 0.0 if mode == "off" else self.timeseries_interval
+        return {"SDM_TIMESERIES_INTERVAL_SECONDS": str(interval)}
 
 
 @contextlib.contextmanager
@@ -455,7 +472,7 @@ def external_redis(workdir: Path) -> Iterator[tuple[str, int]]:
 
 @contextlib.contextmanager
 def sdm_service(
-    options: Options, workers: int, backend: str
+    options: Options, workers: int, backend: str, settings: dict[str, str] | None = None
 ) -> Iterator[tuple[str, dict[str, list[int]]]]:
     """``sdm serve`` with the benchmark's policies: (base URL, CPU components)."""
     with contextlib.ExitStack() as stack:
@@ -473,6 +490,7 @@ def sdm_service(
             "Application startup complete.",
             workers,
             cwd=options.sdm_root,
+            settings=settings,
         )
         embedded: int | None = None
         try:
@@ -602,17 +620,19 @@ class Runner:
         o, cells = self.options, []
         for workers in o.workers:
             with noop_service(o, workers) as (noop_base, noop_components):
-                for backend in o.backends:
-                    print(f"== {workers} worker(s), {backend} Redis", flush=True)
-                    with sdm_service(o, workers, backend) as (base, components):
+                for backend, mode in [(b, m) for b in o.backends for m in o.timeseries]:
+                    label = backend if mode == "default" else f"{backend}/ts-{mode}"
+                    print(f"== {workers} worker(s), {label} Redis", flush=True)
+                    settings = o.timeseries_settings(mode)
+                    with sdm_service(o, workers, backend, settings) as (base, components):
                         for connections in o.connections:
-                            args = (noop_base, noop_components, backend, workers, connections)
+                            args = (noop_base, noop_components, label, workers, connections)
                             before = self.noop(*args)
                             row = [
                                 cell
                                 for policy in o.policies
                                 for cell in self.policy(
-                                    base, components, policy, backend, workers, connections
+                                    base, components, policy, label, workers, connections
                                 )
                             ]
                             after = self.noop(*args)
@@ -635,6 +655,113 @@ class Runner:
                             print(flush=True)
                             cells += [reference, *row]
         return cells
+
+
+def print_timeseries_overhead(cells: list[Cell]) -> None:
+    """The time series' cost: CPU per request with the sampler on over off, per route."""
+    on = {
+        (c.route, c.policy, c.backend.removesuffix("/ts-on"), c.workers, c.connections): c
+        for c in cells
+        if c.backend.endswith("/ts-on") and c.route != "noop"
+    }
+    pairs = [
+        (c, on[key])
+        for c in cells
+        if c.backend.endswith("/ts-off")
+        and (
+            key := (c.route, c.policy, c.backend.removesuffix("/ts-off"), c.workers, c.connections)
+        )
+        in on
+    ]
+    if not pairs:
+        return
+    print("\nTime series (sampler on over off, CPU per request; 1.00 = no cost):")
+    for route in ("decide", "reward"):
+        group = [(off, with_) for off, with_ in pairs if off.route == route]
+        if not group:
+            continue
+        api = [w.api_us_per_request / o.api_us_per_request for o, w in group]
+        both = [
+            (w.api_us_per_request + (w.redis_us_per_request or 0))
+            / (o.api_us_per_request + (o.redis_us_per_request or 0))
+            for o, w in group
+        ]
+        print(
+            f"  {route:<6}: API {statistics.median(api):.3f} (median of {len(api)} cells, "
+            f"{min(api):.2f}..{max(api):.2f}); API + Redis {statistics.median(both):.3f} "
+            f"({min(both):.2f}..{max(both):.2f})"
+        )
+
+
+def sampler_round_seconds(workdir: Path, policies: int, rounds: int = 200) -> dict[str, float]:
+    """CPU seconds of one time-series sampling round over ``policies`` policies of the
+    benchmark's kinds, on a fresh redis-server: in the sampling process and in Redis. An upper
+    bound: every round writes every policy's snapshot anew (as when all of them see traffic)."""
+    import asyncio
+
+    from app.policy_config import PolicyConfig
+    from app.store.redis_store import RedisStore
+    from app.timeseries import Sampler, SeriesSettings
+
+    async def measure(url: str) -> tuple[float, float]:
+        store = RedisStore.from_url(url, timeout=5, log_cap=1000, retention_seconds=60)
+        for i in range(policies):
+            body = POLICIES["linucb" if i % 2 else "ucb"]
+            await store.create_policy(
+                PolicyConfig(
+                    name=f"{body['name']}-{i}",
+                    algorithm=body["algorithm"],
+                    arms=tuple(body["arms"]),
+                    context_dim=body.get("context_dim"),
+                    created_at=time.time() - 1,
+                )
+            )
+        sampler = Sampler(store, SeriesSettings(interval_seconds=1, bucket_seconds=1))
+        await sampler.sample()
+        redis0, cpu0 = await redis_cpu(store), time.process_time()
+        for _ in range(rounds):
+            sampler.last.clear()  # forget: every round reads back and writes every snapshot
+            await sampler.sample()
+        cpu1, redis1 = time.process_time(), await redis_cpu(store)
+        await store.close()
+        return (cpu1 - cpu0) / rounds, (redis1 - redis0) / rounds
+
+    async def redis_cpu(store: RedisStore) -> float:
+        info = await store.client.info("cpu")
+        return float(info["used_cpu_user"]) + float(info["used_cpu_sys"])
+
+    with external_redis(workdir) as (url, _):
+        api, redis = asyncio.run(measure(url))
+    return {"api": api, "redis": redis}
+
+
+def print_sampler_cost(cells: list[Cell], interval: float) -> None:
+    """The sampler's own CPU per round, and what it adds to the service's CPU under each
+    measured decide and reward cell at ``interval`` seconds between rounds."""
+    policies = len({c.policy for c in cells if c.policy})
+    workdir = Path(tempfile.mkdtemp(prefix="sdm-bench-sampler-"))
+    try:
+        cost = sampler_round_seconds(workdir, max(policies, 2))
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+    per_second = (cost["api"] + cost["redis"]) / interval
+    print(
+        f"\nTime-series sampler, measured alone over {max(policies, 2)} policies: "
+        f"{1e3 * cost['api']:.2f} ms CPU per round in its process, {1e3 * cost['redis']:.2f} ms "
+        f"in Redis; every {interval:g} s that is {1e3 * per_second:.3f} ms of CPU per second"
+    )
+    for route in ("decide", "reward"):
+        shares = [
+            per_second / ((c.api_cpu + (c.redis_cpu or 0)) / 100)
+            for c in cells
+            if c.route == route and c.api_cpu > 0
+        ]
+        if shares:
+            print(
+                f"  {route:<6}: +{100 * statistics.median(shares):.3f}% of the service's CPU "
+                f"under load (median of {len(shares)} cells, at most "
+                f"{100 * max(shares):.3f}%)"
+            )
 
 
 def parse_ints(text: str) -> list[int]:
@@ -665,6 +792,17 @@ def main() -> None:
         help="serve the app/ and sdm_core/ of this directory (default: this checkout), e.g. to "
         "compare a change against the same no-op",
     )
+    parser.add_argument(
+        "--timeseries",
+        default="default",
+        help="sampler modes to run each service in: default, or off,on to measure its cost",
+    )
+    parser.add_argument(
+        "--timeseries-interval",
+        type=float,
+        default=5.0,
+        help="seconds between samples with --timeseries on (5 is the service's default)",
+    )
     parser.add_argument("--json", type=Path, help="also write the cells to this JSON file")
     parser.add_argument("--keep", action="store_true", help="keep the logs and data dirs")
     args = parser.parse_args()
@@ -689,6 +827,8 @@ def main() -> None:
         generator_cpu=None if args.generator_cpu == "none" else int(args.generator_cpu),
         workdir=workdir,
         sdm_root=args.sdm_root.resolve(),
+        timeseries=[m.strip() for m in args.timeseries.split(",") if m.strip()],
+        timeseries_interval=args.timeseries_interval,
     )
     wrk_version = subprocess.run(["wrk", "--version"], capture_output=True, text=True).stdout
     print(
@@ -715,6 +855,9 @@ def main() -> None:
     print("== all cells")
     print_table(cells)
     print_summary(cells)
+    print_timeseries_overhead(cells)
+    if options.timeseries != ["default"]:
+        print_sampler_cost(cells, options.timeseries_interval)
     print(f"\n{time.monotonic() - started:.0f} s in all")
     if args.json is not None:
         args.json.write_text(json.dumps([asdict(c) for c in cells], indent=2))

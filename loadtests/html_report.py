@@ -29,7 +29,7 @@ td.num, th.num { text-align: right; }
 img { max-width: 100%; background: var(--panel); border: 1px solid var(--line);
   border-radius: 6px; }
 code { background: #e8ecf1; padding: 0 3px; border-radius: 3px; }
-strong.fail, td strong { color: var(--bad); }
+strong.fail { color: var(--bad); }
 """
 
 
@@ -37,6 +37,7 @@ def inline(text: str) -> str:
     """Markdown's inline marks used by ``report.md``: code, bold, emphasis (escaped first)."""
     escaped = html.escape(text, quote=False)
     escaped = re.sub(r"`([^`]+)`", r"<code>\1</code>", escaped)
+    escaped = re.sub(r"\*\*([^*]*FAIL[^*]*)\*\*", r'<strong class="fail">\1</strong>', escaped)
     escaped = re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", escaped)
     return re.sub(r"(?<![\w*])\*([^*]+)\*(?![\w*])", r"<em>\1</em>", escaped)
 
@@ -99,7 +100,7 @@ def markdown_to_html(markdown: str) -> str:
             i += 1
         else:
             paragraph = []
-            while i < len(lines) and lines[i].strip() and not lines[i].startswith(("#", "|")):
+            while i < len(lines) and lines[i].strip() and not lines[i].startswith(("#", "|", "- ")):
                 paragraph.append(lines[i])
                 i += 1
             blocks.append(f"<p>{inline(' '.join(paragraph))}</p>")

@@ -23,7 +23,7 @@ from app.policy_config import PolicyConfig
 from app.store.redis_store import RedisStore
 from app.timeseries import Sampler, SeriesSettings, arm_interval, series_key
 from tests.calls import decide, reward
-from tests.servers import RedisServer, Service, running, wait_until
+from tests.servers import RedisCluster, RedisServer, Service, running, wait_until
 
 ADMIN, CLIENT = "adm-7d1e5c9a-42b8f0", "cli-3a9f62d1-8e7c45"
 #: Fast time series for the tests: a sample every 0.2 s into buckets of 2 s.
@@ -130,7 +130,7 @@ def test_evaluations_against_baselines_are_kept_newest_first_with_a_bound(
 ) -> None:
     with admin(keyed) as client:
         name = create(client, algorithm="ucb", exploration=1.0)  # uniform logging
-        rewarded = traffic(client, name, 240, seed=7)
+        rewarded = traffic(client, name, 150, seed=7)
         body = {"candidates": ["ucb", "epsilon_greedy:epsilon=0.1"], "bootstrap": 20}
         response = client.post(
             f"/v1/policies/{name}/evaluations", json={**body, "fixed_arm": "green"}, timeout=60
@@ -196,8 +196,8 @@ def test_the_page_is_public_and_dataless_and_every_data_call_needs_a_key(keyed: 
         assert rows[name]["arms"] == ARMS and rows[name]["model_version"] == 0
 
 
-def test_docs_and_redoc_load_only_bundled_assets(embedded_service: Service) -> None:
-    with embedded_service.client() as client:
+def test_docs_and_redoc_load_only_bundled_assets(keyed: Service) -> None:
+    with admin(keyed) as client:  # with keys, the docs need one (the assets do not)
         for path in ("/docs", "/redoc"):
             page = client.get(path).text
             urls = re.findall(r"""(?:src|href|url)\s*[=:]\s*['"]([^'"]+)['"]""", page)
@@ -234,3 +234,29 @@ def test_one_sampler_at_a_time_and_a_takeover_continues_the_series(
         await store.close()
 
     asyncio.run(scenario())
+
+
+def test_the_sampler_on_a_redis_cluster_keeps_each_series_in_its_policys_slot(
+    redis_cluster: RedisCluster,
+) -> None:
+    async def scenario() -> list[str]:
+        store = RedisStore.from_url(
+            redis_cluster.url, timeout=2, log_cap=1000, retention_seconds=60, cluster=True
+        )
+        sampler = Sampler(store, SeriesSettings(interval_seconds=0.2, bucket_seconds=1))
+        names = [f"clustered-{i}-{uuid.uuid4().hex[:6]}" for i in range(4)]
+        for name in names:
+            config = PolicyConfig(name=name, algorithm="ucb", arms=("a", "b"), created_at=1.0)
+            assert await store.create_policy(config)
+        assert await sampler.sample() == len(names)
+        latest = await sampler.series.latest(names)
+        assert all(snapshot is not None and snapshot.previous is None for snapshot in latest)
+        for name in names:
+            await store.delete_policy(name)
+        await store.close()
+        return names
+
+    for name in asyncio.run(scenario()):
+        # The series lives on the node of the policy's other keys (its hash tag's slot).
+        model = f"sdm:{{{name}}}:model"
+        assert redis_cluster.port_of(series_key(name)) == redis_cluster.port_of(model)

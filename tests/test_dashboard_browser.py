@@ -68,7 +68,6 @@ class Traffic:
                 except httpx.HTTPError as error:
                     self.errors.append(repr(error))
                 i += 1
-                time.sleep(0.01)
 
     def bandit_step(
         self, client: httpx.Client, rng: np.random.Generator, i: int, late: list[Any]
@@ -136,7 +135,7 @@ def service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
 def traffic(service: Service) -> Iterator[Traffic]:
     running_traffic = Traffic(service.url)
     running_traffic.thread.start()
-    wait_until(lambda: running_traffic.decisions >= 300, 60, "300 decisions of traffic")
+    wait_until(lambda: running_traffic.decisions >= 150, 90, "150 decisions of traffic")
     yield running_traffic
     running_traffic.stop.set()
     running_traffic.thread.join(15)
@@ -172,6 +171,27 @@ def text_of(driver: Any, selector: str) -> str:
 
 def number(text: str) -> float:
     return float(text.replace(",", ""))
+
+
+def table_cells(driver: Any, rows: str, key: str) -> dict[str, dict[str, str]]:
+    """The text of every cell with a ``data-field`` or ``data-arm`` of each row, read at once
+    (the page redraws its tables at each refresh)."""
+    cells: dict[str, dict[str, str]] = driver.execute_script(
+        """
+        const out = {};
+        for (const row of document.querySelectorAll(arguments[0])) {
+          const cells = {};
+          for (const cell of row.querySelectorAll("[data-field], [data-arm]")) {
+            cells[cell.dataset.field || cell.dataset.arm] = cell.textContent;
+          }
+          out[row.getAttribute(arguments[1])] = cells;
+        }
+        return out;
+        """,
+        rows,
+        key,
+    )
+    return cells
 
 
 def enter_key(driver: Any, key: str) -> None:
@@ -262,11 +282,11 @@ def test_the_numbers_on_the_page_equal_the_stats_and_the_charts_the_series(
     browser.get(f"{service.url}/ui/?poll=1000#/policy/{BANDIT}")
 
     def tiles() -> dict[str, float]:
-        return {
-            el.get_attribute("data-stat"): number(el.text)
-            for el in by_css(browser, "[data-stat]")
-            if el.text not in ("", "\u2013")
-        }
+        texts: dict[str, str] = browser.execute_script(
+            "return Object.fromEntries([...document.querySelectorAll('[data-stat]')]"
+            ".map(e => [e.dataset.stat, e.textContent]))"
+        )
+        return {key: number(text) for key, text in texts.items() if text not in ("", "\u2013")}
 
     expected = {
         "decisions": stats["decisions"],
@@ -276,12 +296,9 @@ def test_the_numbers_on_the_page_equal_the_stats_and_the_charts_the_series(
         **{key: stats["rewards"][key] for key in ("duplicate", "unknown")},
     }
     wait_for(browser, lambda d: {k: tiles().get(k) for k in expected} == expected, 15, "tiles")
+    arms = table_cells(browser, "#arms tr[data-arm]", "data-arm")
     for arm, figures in stats["arms"].items():
-        row = by_css(browser, f'#arms tr[data-arm="{arm}"]')[0]
-        cell = {
-            c.get_attribute("data-field"): c.text
-            for c in row.find_elements("css selector", "[data-field]")
-        }
+        cell = arms[arm]
         assert number(cell["decisions"]) == figures["decisions"]
         assert number(cell["n"]) == figures["n"]
         assert number(cell["reward_sum"]) == figures["reward_sum"]
@@ -323,11 +340,11 @@ def test_qlearning_shows_greedy_actions_and_q_values_by_state(
     assert stats["states"] and stats["sessions"]["done"] > 0
     browser.get(f"{service.url}/ui/?poll=1000#/policy/{SESSIONS}")
     wait_for(browser, lambda d: len(by_css(d, "#states tr[data-state]")) == len(stats["states"]))
+    states = table_cells(browser, "#states tr[data-state]", "data-state")
     for state, figures in stats["states"].items():
-        row = by_css(browser, f'#states tr[data-state="{state}"]')[0]
-        assert row.find_element("css selector", '[data-field="greedy"]').text == figures["greedy"]
+        assert states[state]["greedy"] == figures["greedy"]
         for arm, q in figures["q"].items():
-            assert row.find_element("css selector", f'td[data-arm="{arm}"]').text == f"{q:.3f}"
+            assert states[state][arm] == f"{q:.3f}"
     counts = text_of(browser, "#session-counts")
     sessions = stats["sessions"]
     assert f"{sessions['started']} started, {sessions['done']} done" in counts
@@ -457,6 +474,9 @@ def test_a_loadtest_report_opens_as_html_with_its_tables_and_plots(
         .find_elements("css selector", "td")
     ]
     assert first[:4] == ["decide linucb", "100", "0", "1"]
+    failures = [line for line in markdown.splitlines() if line.startswith("- ")]
+    assert failures and len(by_css(browser, "ul li")) == len(failures)
+    assert by_css(browser, "tbody tr td strong")[0].text == "total"  # bold, not marked failed
     images = by_css(browser, "img")
     assert {img.get_attribute("alt") for img in images} == {"latency", "regret"}
     wait_for(

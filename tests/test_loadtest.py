@@ -255,7 +255,14 @@ ROUTES = {f"{route} {key}" for route in ("decide", "rewards") for key in (*BANDI
 
 
 def assert_sound_report(out: Path, report: dict[str, Any]) -> None:
-    for name in ("report.md", "report.json", "latency.png", "regret.png", "returns.png"):
+    for name in (
+        "report.md",
+        "report.json",
+        "report.html",
+        "latency.png",
+        "regret.png",
+        "returns.png",
+    ):
         assert (out / name).stat().st_size > 0, name
     for name in ("latency.png", "regret.png", "returns.png"):
         assert (out / name).read_bytes()[:8] == PNG_SIGNATURE

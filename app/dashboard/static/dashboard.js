@@ -198,9 +198,9 @@
       el("td", { class: "num", text: fmt(p.exploration, 2) }),
       el("td", { class: "num", text: fmt(p.reward_wait_seconds, 0) }),
       el("td", { class: "num", "data-field": "decisions", text: fmt(p.decisions) }),
-      el("td", { class: "num", "data-field": "reward_rate", text: fmt(p.reward_rate) }),
+      el("td", { class: "num", "data-field": "reward_rate", text: fmt(p.reward_rate, 3) }),
       el("td", { class: "num", "data-field": "reward_per_decision",
-        text: fmt(p.reward_per_decision) }),
+        text: fmt(p.reward_per_decision, 3) }),
       el("td", { class: "num", "data-field": "model_version", text: fmt(p.model_version) }),
       el("td", { text: ago(p.last_activity) }))));
   }
@@ -250,7 +250,8 @@
 
   function chartPanel(id, title) {
     return el("div", { class: "panel" }, el("h2", { text: title }),
-      el("div", { class: "chart", id: `chart-${id}` }));
+      el("div", { class: "chart", id: `chart-${id}` }),
+      el("div", { class: "legend", id: `legend-${id}` }));
   }
 
   async function refreshPolicy(name) {
@@ -282,7 +283,7 @@
       reward_per_decision: learned > 0 ? rewardSum / learned : null };
     for (const node of document.querySelectorAll("[data-stat]")) {
       const value = values[node.dataset.stat];
-      node.textContent = node.dataset.stat === "reward_per_decision" ? fmt(value)
+      node.textContent = node.dataset.stat === "reward_per_decision" ? fmt(value, 3)
         : fmt(value ?? 0);
     }
     const last = series.points.length ? series.points[series.points.length - 1].arms : null;
@@ -294,13 +295,13 @@
         el("td", { text: arm }),
         el("td", { class: "num", "data-field": "decisions", text: fmt(a.decisions) }),
         el("td", { class: "num", text: stats.decisions ?
-          fmt(a.decisions / stats.decisions) : "–" }),
+          fmt(a.decisions / stats.decisions, 3) : "–" }),
         el("td", { class: "num", "data-field": "n", text: fmt(a.n, 0) }),
         el("td", { class: "num", "data-field": "reward_sum", text: String(a.reward_sum) }),
-        el("td", { class: "num", "data-field": "mean", text: a.n ? fmt(a.reward_sum / a.n)
+        el("td", { class: "num", "data-field": "mean", text: a.n ? fmt(a.reward_sum / a.n, 3)
           : "–" }),
         el("td", { class: "num", text: last && last.low[k] !== null ?
-          `${fmt(last.low[k])} – ${fmt(last.high[k])}` : "–" })))));
+          `${fmt(last.low[k], 3)} – ${fmt(last.high[k], 3)}` : "–" })))));
     if (stats.sessions) showSessions(policy, stats);
   }
 
@@ -318,7 +319,7 @@
         el("tr", { "data-state": id }, el("td", { text: id }),
           el("td", { class: "greedy", "data-field": "greedy", text: st.greedy }),
           policy.arms.map((arm) => el("td", { class: `num q${arm === st.greedy ? " greedy" : ""}`,
-            "data-arm": arm, text: fmt(st.q[arm]) })),
+            "data-arm": arm, text: fmt(st.q[arm], 3) })),
           el("td", { class: "num", text: fmt(Object.values(st.visits)
             .reduce((x, y) => x + y, 0), 0) })))));
   }
@@ -375,7 +376,13 @@
           column((p) => p.arms ? p.arms.low[k] : null));
         bands.push({ series: [3 * k + 2, 3 * k + 3], fill: `${color}22` });
       });
-      chart("means", meanSeries, meanData, { bands });
+      const fresh = !state.charts.means;
+      const means = chart("means", meanSeries, meanData, { bands, legend: { show: false } });
+      if (fresh && means) {
+        document.getElementById("legend-means").replaceChildren(...arms.map((arm, k) =>
+          el("span", { class: "swatch", style: `--color: ${COLORS[k % COLORS.length]}` }, arm)),
+        el("span", { class: "muted", text: "dashed: 95% interval" }));
+      }
     }
     if (policy.n_states) {
       chart("sessions", [line("sessions started / min", COLORS[0]),
@@ -498,10 +505,10 @@
           text: h })))),
         el("tbody", {}, rows.map((r) => el("tr", { "data-label": r.label },
           el("td", { text: r.label }), el("td", { text: r.kind }),
-          el("td", { class: "num", "data-field": "value", text: fmt(r.value) }),
+          el("td", { class: "num", "data-field": "value", text: fmt(r.value, 3) }),
           el("td", { class: "num", "data-field": "ci", text: r.ci ?
-            `${fmt(r.ci[0])} – ${fmt(r.ci[1])}` : "–" }),
-          el("td", { class: "num", text: r.boot ? `${fmt(r.boot[0])} – ${fmt(r.boot[1])}` : "–" }),
+            `${fmt(r.ci[0], 3)} – ${fmt(r.ci[1], 3)}` : "–" }),
+          el("td", { class: "num", text: r.boot ? `${fmt(r.boot[0], 3)} – ${fmt(r.boot[1], 3)}` : "–" }),
           el("td", { class: "num", text: fmt(r.n) }),
           el("td", { class: "num", text: r.ess === undefined ? "–" : fmt(r.ess, 1) }))))),
       el("p", { class: "note", text: record.logging ? "The logging policy's value is its mean " +
@@ -527,7 +534,7 @@
       viewBox: `0 0 ${width} ${height}` },
     ticks.map((v) => [svg("line", { class: "axis", x1: x(v), x2: x(v), y1: 4,
       y2: height - 24 }), svg("text", { x: x(v), y: height - 8, "text-anchor": "middle",
-      text: fmt(v) })]),
+      text: fmt(v, 3) })]),
     rows.map((r, i) => {
       const y = 16 + i * rowHeight;
       return svg("g", { class: `row ${r.kind}`, "data-label": r.label, "data-value": r.value,
