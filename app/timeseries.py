@@ -21,9 +21,10 @@ estimator, ``sum_b n_b (m_b - m)^2 / (B - 1)``, unbiased for the reward variance
 rewards of any batch sizes) gives a 95% normal interval on the mean.
 
 Memory per policy: at most ``retention / bucket`` snapshots (1,440 a day at the defaults) of
-about ``60 + 80 K`` bytes with ``K`` arms; the arm columns are kept for policies of at most
-``SDM_TIMESERIES_MAX_ARMS`` arms (totals only beyond). A deleted policy's series expires after
-the retention; one re-created under the same name starts a new epoch and never shows the old.
+about ``250 + 50 K`` bytes with ``K`` arms (0.6 MB a day for 3 arms); the arm columns are kept
+for policies of at most ``SDM_TIMESERIES_MAX_ARMS`` arms (totals only beyond). A deleted
+policy's series expires after the retention; one re-created under the same name starts a new
+epoch and never shows the old.
 """
 
 from __future__ import annotations
@@ -102,8 +103,9 @@ class Snapshot:
     b: list[int]
     total_n: float
     total_s: float
-    #: When the counters last moved (the policy's last activity), and the previous snapshot's
-    #: time in this epoch (``None``: the first, so its differences are from zero).
+    #: When the counters last moved (the policy's last activity), and the time of the snapshot
+    #: of the previous bucket in this epoch (``None``: the first, so its differences are from
+    #: zero); a later sample in the same bucket replaces this one and keeps its ``previous``.
     active: float | None
     previous: float | None
 

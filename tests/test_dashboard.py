@@ -11,6 +11,7 @@ import asyncio
 import math
 import re
 import time
+import tomllib
 import uuid
 from collections.abc import Iterator
 from typing import Any
@@ -23,7 +24,7 @@ from app.policy_config import PolicyConfig
 from app.store.redis_store import RedisStore
 from app.timeseries import Sampler, SeriesSettings, arm_interval, series_key
 from tests.calls import decide, reward
-from tests.servers import RedisCluster, RedisServer, Service, running, wait_until
+from tests.servers import REPO, RedisCluster, RedisServer, Service, running, wait_until
 
 ADMIN, CLIENT = "adm-7d1e5c9a-42b8f0", "cli-3a9f62d1-8e7c45"
 #: Fast time series for the tests: a sample every 0.2 s into buckets of 2 s.
@@ -260,3 +261,15 @@ def test_the_sampler_on_a_redis_cluster_keeps_each_series_in_its_policys_slot(
         # The series lives on the node of the policy's other keys (its hash tag's slot).
         model = f"sdm:{{{name}}}:model"
         assert redis_cluster.port_of(series_key(name)) == redis_cluster.port_of(model)
+
+
+def test_every_dashboard_file_is_package_data() -> None:
+    """``pip install .`` (the Docker image) ships every file the page and the docs load."""
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())
+    patterns = project["tool"]["setuptools"]["package-data"]["app.dashboard"]
+    static = REPO / "app" / "dashboard"
+    files = [path for path in (static / "static").rglob("*") if path.is_file()]
+    assert len(files) >= 15
+    for path in files:
+        relative = path.relative_to(static)
+        assert any(relative.match(pattern) for pattern in patterns), relative

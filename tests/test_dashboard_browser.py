@@ -348,7 +348,32 @@ def test_qlearning_shows_greedy_actions_and_q_values_by_state(
     counts = text_of(browser, "#session-counts")
     sessions = stats["sessions"]
     assert f"{sessions['started']} started, {sessions['done']} done" in counts
-    wait_for(browser, lambda d: d.execute_script("return !!window.sdm.state.charts.returns"))
+    with httpx.Client(base_url=service.url, headers={"X-API-Key": CLIENT}) as client:
+
+        def settled() -> list[dict[str, Any]] | None:
+            series = client.get(f"/v1/policies/{SESSIONS}/series").json()
+            points: list[dict[str, Any]] = series["points"]
+            started = sum(p["sessions"] for p in points)
+            return points if started == sessions["started"] else None
+
+        wait_until(settled, 10, "the sessions series to reach the stats")
+        points = settled()
+    assert points is not None and sum(p["sessions_done"] for p in points) == sessions["done"]
+
+    def charts_match(driver: Any) -> bool:
+        charts = driver.execute_script(
+            "const c = window.sdm.state.charts;"
+            "return c.sessions && c.returns && [c.sessions.data, c.returns.data]"
+        )
+        if not charts:
+            return False
+        started, returns = charts
+        return bool(
+            started[1] == pytest.approx([60 * p["sessions"] / p["seconds"] for p in points])
+            and returns[1] == [p["return_per_session"] for p in points]
+        )
+
+    wait_for(browser, charts_match, 15, "the session charts to show the series")
     browser.save_screenshot(str(artifacts / "qlearning.png"))
 
 

@@ -8,6 +8,7 @@ Same keys as the rest of the API: the overview and the series need a client key 
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import time
@@ -38,6 +39,12 @@ EVALUATIONS_KEPT = 10
 EVALUATIONS_TTL_SECONDS = 30 * 86_400
 
 
+@functools.cache
+def series_settings() -> SeriesSettings:
+    """The time series' settings, read from the environment once per process."""
+    return SeriesSettings()
+
+
 def evaluations_key(name: str) -> str:
     return f"{PolicyKeys(name).prefix}:evaluations"
 
@@ -56,7 +63,7 @@ async def overview(store: StoreDep) -> list[dict[str, Any]]:
         pipe.hgetall(keys.counters)
         pipe.hmget(keys.model, ["n", "reward_sum"])
     replies = await pipe.execute()
-    latest = await SeriesStore(store, SeriesSettings()).latest([c.name for c, _ in policies])
+    latest = await SeriesStore(store, series_settings()).latest([c.name for c, _ in policies])
     rows = []
     for (config, version), counts, model, snapshot in zip(
         policies, replies[::2], replies[1::2], latest, strict=True
@@ -103,7 +110,7 @@ async def policy_series(
     ] = None,
 ) -> dict[str, Any]:
     config = await existing_config(store, name)
-    settings = SeriesSettings()
+    settings = series_settings()
     snapshots = await SeriesStore(store, settings).snapshots(name, since)
     return {
         "policy": name,
