@@ -44,6 +44,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from app.policy_config import PolicyConfig
 from app.store.redis_store import PolicyKeys, RedisStore, load_script, text, unpack
+from sdm_core.learner import Z_95
 
 log = logging.getLogger("sdm.timeseries")
 
@@ -63,8 +64,6 @@ COUNTERS = (
     "sessions_done",
     "sessions_abandoned",
 )
-#: Half-width of a 95% normal interval in standard errors.
-Z_95 = 1.959963984540054
 
 
 class SeriesSettings(BaseSettings):

@@ -29,8 +29,9 @@ from app.errors import bad_input
 from app.policy_config import PolicyConfig
 from app.schemas import PolicyName
 from app.store.redis_store import PolicyKeys, RedisStore, text, unpack
-from app.timeseries import Z_95, SeriesSettings, SeriesStore, series_points
+from app.timeseries import SeriesSettings, SeriesStore, series_points
 from sdm_core.bandits import EpsilonGreedy
+from sdm_core.learner import Z_95
 from sdm_core.tabular import QLearning
 
 router = APIRouter(tags=["dashboard"])

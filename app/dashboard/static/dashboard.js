@@ -441,7 +441,13 @@
     event.preventDefault();
     const lines = document.getElementById("eval-candidates").value.split("\n")
       .map((s) => s.trim()).filter(Boolean);
-    const candidates = lines.map((s) => (s.startsWith("{") ? JSON.parse(s) : s));
+    let candidates;
+    try {
+      candidates = lines.map((s) => (s.startsWith("{") ? JSON.parse(s) : s));
+    } catch (error) {
+      document.getElementById("eval-status").textContent = `a candidate is not JSON: ${error}`;
+      return;
+    }
     const estimators = document.getElementById("eval-estimators").value.split(",")
       .map((s) => s.trim()).filter(Boolean);
     const body = { candidates, bootstrap: Number(document.getElementById("eval-bootstrap").value) };
