@@ -88,6 +88,11 @@ def test_series_add_up_to_the_stats_and_bound_each_arms_mean(keyed: Service) -> 
         wait_until(caught_up, 10, "the series to reach the stats")
         series = caught_up()
         assert series is not None
+        # What the page polls after its first read: the buckets from the last one it has on.
+        middle = series["points"][len(series["points"]) // 2]["bucket"]
+        expected = [p for p in series["points"] if p["bucket"] >= middle]
+        tail = client.get(f"/v1/policies/{name}/series", params={"since": middle}).json()
+        assert tail["points"][: len(expected)] == expected
     points = series["points"]
     assert len(points) >= 2 and series["arms"] == ARMS and series["bucket_seconds"] == 2
     assert [p["bucket"] for p in points] == sorted({p["bucket"] for p in points})

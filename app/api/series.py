@@ -113,13 +113,15 @@ async def policy_series(
     config = await existing_config(store, name)
     settings = series_settings()
     snapshots = await SeriesStore(store, settings).snapshots(name, since)
+    points = series_points(snapshots, config, settings.bucket_seconds)
+    first = 0 if since is None else int(since // settings.bucket_seconds) * settings.bucket_seconds
     return {
         "policy": name,
         "arms": list(config.arms),
         "bucket_seconds": settings.bucket_seconds,
         "interval_seconds": settings.interval_seconds,
         "retention_seconds": settings.retention_seconds,
-        "points": series_points(snapshots, config, settings.bucket_seconds),
+        "points": [p for p in points if since is None or p["bucket"] >= first],
     }
 
 

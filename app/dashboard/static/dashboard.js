@@ -123,6 +123,7 @@
     state.evaluations = [];
     state.shownEvaluation = 0;
     state.evaluationsRead = false;
+    state.points = [];
     showKeyStatus();
     const match = location.hash.match(/^#\/policy\/(.+)$/);
     state.route = match ? { view: "policy", name: decodeURIComponent(match[1]) }
@@ -256,9 +257,14 @@
 
   async function refreshPolicy(name) {
     const path = `/v1/policies/${encode(name)}`;
-    const [policy, stats, series] = await Promise.all([
-      json(path), json(`${path}/stats`), json(`${path}/series`)]);
+    // The series whole once, then from the last bucket shown on (it is redrawn as it fills).
+    const last = state.points.length ? state.points[state.points.length - 1].bucket : null;
+    const [policy, stats, series] = await Promise.all([json(path), json(`${path}/stats`),
+      json(`${path}/series${last === null ? "" : `?since=${last}`}`)]);
     if (state.route.name !== name) return;
+    const from = series.points.length ? series.points[0].bucket : Infinity;
+    series.points = [...state.points.filter((p) => p.bucket < from), ...series.points];
+    state.points = series.points;
     showPolicy(policy, stats, series);
     drawSeries(policy, series);
     if (!state.evaluationsRead) {
