@@ -43,7 +43,14 @@ from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from app.policy_config import PolicyConfig
-from app.store.redis_store import PolicyKeys, RedisStore, load_script, text, unpack
+from app.store.redis_store import (
+    ARM_STATISTICS,
+    PolicyKeys,
+    RedisStore,
+    load_script,
+    text,
+    unpack,
+)
 from sdm_core.learner import Z_95
 
 log = logging.getLogger("sdm.timeseries")
@@ -226,7 +233,7 @@ class SeriesStore:
         for config in configs:
             keys = PolicyKeys(config.name)
             pipe.hgetall(keys.counters)
-            pipe.hmget(keys.model, ["version", "epoch", "n", "reward_sum"])
+            pipe.hmget(keys.model, ["version", "epoch", *ARM_STATISTICS])  # vectors, whole
         replies = await pipe.execute()
         live: list[tuple[dict[str, int], tuple[int, str, np.ndarray, np.ndarray] | None]] = []
         for config, counts, model in zip(configs, replies[::2], replies[1::2], strict=True):

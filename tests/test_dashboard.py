@@ -185,6 +185,14 @@ def test_the_page_is_public_and_dataless_and_every_data_call_needs_a_key(keyed: 
         page = anonymous.get("/ui/")
         assert page.status_code == 200 and name not in page.text
         assert "Content-Security-Policy" in page.text and "connect-src 'self'" in page.text
+        policy = dict(
+            directive.strip().split(" ", 1)
+            for directive in page.headers["content-security-policy"].split(";")
+        )
+        # Nothing loaded from, nor sent to, anything but this service; no framing.
+        assert policy["default-src"] == policy["connect-src"] == "'self'"
+        assert policy["script-src"] == "'self'" and policy["frame-ancestors"] == "'none'"
+        assert page.headers["x-content-type-options"] == "nosniff"
         assets = re.findall(r'(?:src|href)="(/ui/static/[^"]+)"', page.text)
         assert len(assets) >= 4
         for asset in assets:

@@ -3,11 +3,13 @@ simulated visitors decide and reward: the key is asked for and never put in a UR
 list and a policy's page show what the API reports (the numbers equal ``stats``, the charts the
 series), the charts move without a reload, an evaluation run from the form appears with its
 intervals, the event log downloads, /docs and /redoc render offline, and a load-test report
-opens as HTML. Screenshots are saved in the test's temporary directory (printed with ``-s``).
+opens as HTML. Screenshots are saved in ``test-artifacts/dashboard/`` (see ``artifacts``).
 """
 
 from __future__ import annotations
 
+import os
+import shutil
 import threading
 import time
 import uuid
@@ -23,7 +25,7 @@ from loadtests.html_report import write_html
 from loadtests.report import build_report, write_report
 from loadtests.tally import ClientView
 from tests.browser import chromium, loaded_resources, require_chromium, wait_for
-from tests.servers import Service, running, wait_until
+from tests.servers import REPO, Service, running, wait_until
 from tests.test_loadtest import bandit_tally, write_locust_csvs
 
 pytestmark = pytest.mark.slow
@@ -142,8 +144,13 @@ def traffic(service: Service) -> Iterator[Traffic]:
 
 
 @pytest.fixture(scope="module")
-def artifacts(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("screenshots")
+def artifacts() -> Path:
+    """Where the screenshots go: ``test-artifacts/dashboard/`` of the checkout (or
+    ``$SDM_TEST_ARTIFACTS/dashboard``), emptied first, kept after the run for CI to collect."""
+    root = Path(os.environ.get("SDM_TEST_ARTIFACTS") or REPO / "test-artifacts")
+    path = root / "dashboard"
+    shutil.rmtree(path, ignore_errors=True)
+    path.mkdir(parents=True)
     print(f"\nscreenshots in {path}")
     return path
 
@@ -237,6 +244,17 @@ def test_a_key_is_asked_for_and_the_list_shows_the_policies(
     browser.save_screenshot(str(artifacts / "policies.png"))
     assert_only_the_service(browser, service, CLIENT)
     assert browser.execute_script("return sessionStorage.getItem('sdm.apiKey')") == CLIENT
+    # The page's Content-Security-Policy stops it sending anything to another address (here an
+    # IP address, which no host-resolver rule blocks): the browser refuses before connecting.
+    refused = browser.execute_async_script(
+        """
+        const done = arguments[arguments.length - 1];
+        document.addEventListener("securitypolicyviolation",
+          (e) => done([e.effectiveDirective, e.blockedURI]), { once: true });
+        fetch("http://192.0.2.7/collect", { method: "POST", body: "x" }).catch(() => {});
+        """
+    )
+    assert refused == ["connect-src", "http://192.0.2.7/collect"]
 
 
 def test_the_charts_update_while_traffic_runs_without_a_reload(

@@ -28,11 +28,10 @@ from app.auth import AdminKey, ClientKey
 from app.errors import bad_input
 from app.policy_config import PolicyConfig
 from app.schemas import PolicyName
-from app.store.redis_store import PolicyKeys, RedisStore, text, unpack
+from app.store.redis_store import ARM_STATISTICS, PolicyKeys, RedisStore, text, unpack
 from app.timeseries import SeriesSettings, SeriesStore, series_points
-from sdm_core.bandits import EpsilonGreedy
 from sdm_core.learner import Z_95
-from sdm_core.tabular import QLearning
+from sdm_core.policies import make_policy
 
 router = APIRouter(tags=["dashboard"])
 #: Evaluations kept per policy (the newest); each is kept this long at most.
@@ -62,7 +61,7 @@ async def overview(store: StoreDep) -> list[dict[str, Any]]:
     for config, _ in policies:
         keys = PolicyKeys(config.name)
         pipe.hgetall(keys.counters)
-        pipe.hmget(keys.model, ["n", "reward_sum"])
+        pipe.hmget(keys.model, list(ARM_STATISTICS))
     replies = await pipe.execute()
     latest = await SeriesStore(store, series_settings()).latest([c.name for c, _ in policies])
     rows = []
@@ -147,20 +146,21 @@ class EvaluationRequest(BaseModel):
 
 
 def baselines(config: PolicyConfig, fixed_arm: int) -> list[dict[str, Any]]:
-    """A uniform policy and one that always shows ``fixed_arm``, as fixed candidates."""
+    """A uniform policy and one that always shows ``fixed_arm``, as fixed candidates (policy
+    files, as ``to_dict`` writes them): epsilon-greedy with epsilon 1 and, with epsilon 0, a mean
+    of 1 for ``fixed_arm`` and 0 for the others; for sessions, Q-learning likewise."""
     K, arm = config.n_arms, config.arms[fixed_arm]
+    one_hot = [1.0 if k == fixed_arm else 0.0 for k in range(K)]
     if config.observes == "state":
         n_states = config.n_states or 1
-        uniform = QLearning(n_states=n_states, n_arms=K, exploration=1.0)
-        fixed = QLearning(n_states=n_states, n_arms=K, exploration=0.0)
-        fixed.Q[:, fixed_arm] = 1.0
-        policies = [uniform.to_dict(), fixed.to_dict()]
+        uniform = make_policy("qlearning", n_states=n_states, n_arms=K, exploration=1.0)
+        fixed = make_policy("qlearning", n_states=n_states, n_arms=K, exploration=0.0).to_dict()
+        fixed["state"]["Q"] = [one_hot] * n_states
     else:
-        fixed_bandit = EpsilonGreedy(n_arms=K, epsilon=0.0)
-        for k in range(K):
-            fixed_bandit.update(None, k, 1.0 if k == fixed_arm else 0.0)
-        policies = [EpsilonGreedy(n_arms=K, epsilon=1.0).to_dict(), fixed_bandit.to_dict()]
-    return [{**policies[0], "label": "uniform"}, {**policies[1], "label": f"always {arm}"}]
+        uniform = make_policy("epsilon_greedy", n_arms=K, epsilon=1.0)
+        fixed = make_policy("epsilon_greedy", n_arms=K, epsilon=0.0).to_dict()
+        fixed["state"].update(n=[1.0] * K, reward_sum=one_hot)
+    return [{**uniform.to_dict(), "label": "uniform"}, {**fixed, "label": f"always {arm}"}]
 
 
 async def logging_value(

@@ -31,6 +31,22 @@ DOCS_POLICY = (
     "connect-src 'self'; base-uri 'none'; form-action 'self'"
 )
 
+#: What the dashboard may load and where it may send anything: this service only (no inline
+#: script; uPlot sets inline styles). The same policy is in the page's ``<meta>``; the header
+#: adds what a ``<meta>`` cannot carry (no framing by another site).
+DASHBOARD_POLICY = (
+    "default-src 'self'; script-src 'self'; img-src 'self' data: blob:; "
+    "style-src 'self' 'unsafe-inline'; connect-src 'self'; form-action 'self'; "
+    "base-uri 'none'; object-src 'none'; frame-ancestors 'none'"
+)
+DASHBOARD_HEADERS = {
+    "Cache-Control": "no-cache",
+    "Content-Security-Policy": DASHBOARD_POLICY,
+    "Referrer-Policy": "no-referrer",
+    "X-Content-Type-Options": "nosniff",
+    "X-Frame-Options": "DENY",
+}
+
 router = APIRouter(include_in_schema=False)
 
 
@@ -46,7 +62,7 @@ async def ui_without_slash() -> RedirectResponse:
 
 @router.get("/ui/")
 async def dashboard() -> FileResponse:
-    return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
+    return FileResponse(STATIC / "index.html", headers=DASHBOARD_HEADERS)
 
 
 def install(app: FastAPI) -> None:
