@@ -21,7 +21,8 @@ estimator, ``sum_b n_b (m_b - m)^2 / (B - 1)``, unbiased for the reward variance
 rewards of any batch sizes) gives a 95% normal interval on the mean.
 
 Memory per policy: at most ``retention / bucket`` snapshots (1,440 a day at the defaults) of
-about ``250 + 50 K`` bytes with ``K`` arms (0.6 MB a day for 3 arms); the arm columns are kept
+about ``550 + 62 K`` bytes in Redis with ``K`` arms (1.05 MB a day for 3 arms, measured by
+``benchmarks/service.py --sampler-only``); the arm columns are kept
 for policies of at most ``SDM_TIMESERIES_MAX_ARMS`` arms (totals only beyond). A deleted
 policy's series expires after the retention; one re-created under the same name starts a new
 epoch and never shows the old.

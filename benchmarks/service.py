@@ -735,6 +735,81 @@ def sampler_round_seconds(workdir: Path, policies: int, rounds: int = 200) -> di
     return {"api": api, "redis": redis}
 
 
+def series_memory(workdir: Path, arm_counts: tuple[int, ...] = (3, 50)) -> dict[int, int]:
+    """Bytes Redis holds for one policy's whole time series at the default settings (a snapshot
+    per bucket over the whole retention: 1,440 a day), per number of arms: ``MEMORY USAGE`` of
+    the series key with every element counted. Every arm learns in every bucket, with rewards
+    that are not round numbers (the longest JSON a snapshot has)."""
+    import asyncio
+
+    import numpy as np
+
+    from app.store.redis_store import RedisStore
+    from app.timeseries import COUNTERS, SeriesSettings, SeriesStore, next_snapshot, series_key
+
+    settings = SeriesSettings()
+    buckets = settings.retention_seconds // settings.bucket_seconds
+
+    async def measure(url: str) -> dict[int, int]:
+        store = RedisStore.from_url(url, timeout=5, log_cap=1000, retention_seconds=60)
+        series, rng, found = SeriesStore(store, settings), np.random.default_rng(0), {}
+        start = time.time() - (buckets - 1) * settings.bucket_seconds
+        for K in arm_counts:
+            name, previous = f"memory-{K}", None
+            n, s, decided = np.zeros(K), np.zeros(K), np.zeros(K, dtype=np.int64)
+            for i in range(buckets):
+                new = rng.integers(100, 1000, K)
+                n, s, decided = n + new, s + rng.random(K) * new, decided + new
+                counters = {key: int(decided.sum()) + i for key in COUNTERS}
+                counters |= {f"decisions:{k}": int(decided[k]) for k in range(K)}
+                previous = next_snapshot(
+                    previous,
+                    start + i * settings.bucket_seconds,
+                    "epoch",
+                    i,
+                    counters,
+                    decided.tolist(),
+                    n,
+                    s,
+                    with_arms=True,
+                )
+                await series.write({name: previous})
+            assert await store.client.zcard(series_key(name)) == buckets
+            found[K] = int(await store.client.memory_usage(series_key(name), samples=0))
+        await store.close()
+        return found
+
+    with external_redis(workdir) as (url, _):
+        return asyncio.run(measure(url))
+
+
+def print_sampler_alone() -> None:
+    """The sampler's CPU per round and a policy's series memory, without the load cells."""
+    from app.timeseries import SeriesSettings
+
+    settings = SeriesSettings()
+    workdir = Path(tempfile.mkdtemp(prefix="sdm-bench-sampler-"))
+    try:
+        for policies in (2, 20):
+            cost = sampler_round_seconds(workdir, policies)
+            print(
+                f"sampler round over {policies} policies: {1e3 * cost['api']:.2f} ms CPU in its "
+                f"process, {1e3 * cost['redis']:.2f} ms in Redis; every "
+                f"{settings.interval_seconds:g} s (the default) that is "
+                f"{1e3 * (cost['api'] + cost['redis']) / settings.interval_seconds:.3f} ms of "
+                "CPU per second"
+            )
+        buckets = settings.retention_seconds // settings.bucket_seconds
+        for arms, size in series_memory(workdir).items():
+            print(
+                f"series of one policy with {arms} arms, {buckets} buckets of "
+                f"{settings.bucket_seconds} s: {size / 1e6:.2f} MB in Redis "
+                f"({size / buckets:.0f} bytes per bucket)"
+            )
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+
+
 def print_sampler_cost(cells: list[Cell], interval: float) -> None:
     """The sampler's own CPU per round, and what it adds to the service's CPU under each
     measured decide and reward cell at ``interval`` seconds between rounds."""
@@ -803,9 +878,19 @@ def main() -> None:
         default=5.0,
         help="seconds between samples with --timeseries on (5 is the service's default)",
     )
+    parser.add_argument(
+        "--sampler-only",
+        action="store_true",
+        help="measure only the time-series sampler (CPU per round, memory per policy), no load",
+    )
     parser.add_argument("--json", type=Path, help="also write the cells to this JSON file")
     parser.add_argument("--keep", action="store_true", help="keep the logs and data dirs")
     args = parser.parse_args()
+    if args.sampler_only:
+        if shutil.which(REDIS_SERVER) is None:
+            sys.exit("redis-server is needed (Debian: apt-get install -y redis-server)")
+        print_sampler_alone()
+        return
     if args.quick:
         args.duration, args.warmup, args.connections = 1, 1, "8"
     for tool in ("wrk", "taskset", REDIS_SERVER):

@@ -22,7 +22,14 @@ import pytest
 
 from app.policy_config import PolicyConfig
 from app.store.redis_store import RedisStore
-from app.timeseries import Sampler, SeriesSettings, arm_interval, series_key
+from app.timeseries import (
+    Sampler,
+    SeriesSettings,
+    SeriesStore,
+    arm_interval,
+    next_snapshot,
+    series_key,
+)
 from tests.calls import decide, reward
 from tests.servers import REPO, RedisCluster, RedisServer, Service, running, wait_until
 
@@ -248,6 +255,33 @@ def test_one_sampler_at_a_time_and_a_takeover_continues_the_series(
         await store.close()
 
     asyncio.run(scenario())
+
+
+def test_a_series_keeps_only_its_retention_and_expires(redis_server: RedisServer) -> None:
+    """Bounded memory: at most retention / bucket + 1 snapshots whatever the run's length, and
+    the key goes away one retention after its last write (a deleted policy's series too)."""
+
+    async def scenario() -> tuple[list[float], int]:
+        store = RedisStore.from_url(redis_server.url, timeout=2, log_cap=1000, retention_seconds=60)
+        settings = SeriesSettings(bucket_seconds=10, retention_seconds=30)
+        series, name = SeriesStore(store, settings), f"bounded-{uuid.uuid4().hex[:8]}"
+        previous, start = None, 1_000_000.0
+        for i in range(20):  # 20 buckets written, one snapshot each
+            n = np.array([i + 1.0, 2.0 * i])
+            previous = next_snapshot(
+                previous, start + 10 * i, "e", i, {"decisions": 3 * i}, [i, 2 * i], n, n / 2, True
+            )
+            await series.write({name: previous})
+        kept = [snapshot.t for snapshot in await series.snapshots(name)]
+        ttl = await store.client.ttl(series_key(name))
+        await store.client.delete(series_key(name))
+        await store.close()
+        return kept, ttl
+
+    kept, ttl = asyncio.run(scenario())
+    # The current bucket and the three before it (30 s of retention), the oldest trimmed.
+    assert kept == [1_000_000.0 + 10 * i for i in (16, 17, 18, 19)]
+    assert 30 < ttl <= 40
 
 
 def test_the_sampler_on_a_redis_cluster_keeps_each_series_in_its_policys_slot(

@@ -402,6 +402,9 @@ def test_an_evaluation_run_from_the_page_appears_with_its_intervals(
     browser.get(f"{service.url}/ui/#/policy/{BANDIT}")
     status = wait_for(browser, lambda d: text_of(d, "#eval-status"), what="the evaluation panel")
     assert "admin key" in status  # a client key may look, not evaluate
+    assert not by_css(browser, "#eval-run")[0].is_enabled()
+    by_css(browser, "#download-log")[0].click()  # nor read the log
+    wait_for(browser, lambda d: "needs an admin key" in text_of(d, "#download-status"))
     by_css(browser, "#forget-key")[0].click()
     enter_key(browser, ADMIN)
     wait_for(browser, lambda d: by_css(d, "#eval-run") and by_css(d, "#eval-run")[0].is_enabled())
