@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import logging
 import math
@@ -210,6 +211,26 @@ def next_snapshot(
     return snapshot
 
 
+#: A policy's ``HGETALL`` of its counters and ``HMGET`` of version, epoch, n and reward_sum.
+LiveReply = tuple[dict[bytes, bytes], list[bytes | None]]
+
+
+def parse_live(
+    config: PolicyConfig, reply: LiveReply
+) -> tuple[dict[str, int], tuple[int, str, np.ndarray, np.ndarray] | None]:
+    """The counters and (version, epoch, n, reward_sum) of a :data:`LiveReply` (``None``: the
+    policy was deleted meanwhile, or its arrays are not this config's shape)."""
+    counts, (version, epoch, n, s) = reply
+    counters = {text(key): int(value) for key, value in counts.items()}
+    if version is None or epoch is None or n is None or s is None:
+        return counters, None
+    try:
+        arms = unpack(n, (config.n_arms,)), unpack(s, (config.n_arms,))
+    except ValueError:  # the config changed meanwhile: next round
+        return counters, None
+    return counters, (int(version), text(epoch), *arms)
+
+
 class SeriesStore:
     """Reads and writes of the series (and the lock), beside the service's :class:`RedisStore`."""
 
@@ -226,30 +247,16 @@ class SeriesStore:
         seconds, microseconds = await self.client.time()
         return float(seconds) + microseconds / 1e6
 
-    async def read_live(
-        self, configs: list[PolicyConfig]
-    ) -> list[tuple[dict[str, int], tuple[int, str, np.ndarray, np.ndarray] | None]]:
-        """Each policy's counters and (version, epoch, n, reward_sum), in one round trip."""
+    async def read_live(self, configs: list[PolicyConfig]) -> list[LiveReply]:
+        """Each policy's counters and model figures as Redis answered them, in one round trip
+        (compared as they are with the previous round's before anything is parsed)."""
         pipe = self.client.pipeline(transaction=False)
         for config in configs:
             keys = PolicyKeys(config.name)
             pipe.hgetall(keys.counters)
             pipe.hmget(keys.model, ["version", "epoch", *ARM_STATISTICS])  # vectors, whole
         replies = await pipe.execute()
-        live: list[tuple[dict[str, int], tuple[int, str, np.ndarray, np.ndarray] | None]] = []
-        for config, counts, model in zip(configs, replies[::2], replies[1::2], strict=True):
-            counters = {text(key): int(value) for key, value in counts.items()}
-            version, epoch, n, s = model
-            if version is None or n is None or s is None:
-                live.append((counters, None))  # deleted meanwhile
-                continue
-            try:
-                arms = unpack(n, (config.n_arms,)), unpack(s, (config.n_arms,))
-            except ValueError:  # not this config's shape (changed meanwhile): next round
-                live.append((counters, None))
-                continue
-            live.append((counters, (int(version), text(epoch), *arms)))
-        return live
+        return list(zip(replies[::2], replies[1::2], strict=True))
 
     async def latest(self, names: list[str]) -> list[Snapshot | None]:
         """Each policy's latest stored snapshot, in one round trip."""
@@ -298,8 +305,10 @@ class Sampler:
         self.token = uuid.uuid4().hex
         self.revision: int | None = None
         self.policies: list[PolicyConfig] = []
-        #: The last snapshot of each policy, as written (read back when taking over).
+        #: The last snapshot of each policy, as written (read back when taking over), and the
+        #: replies it was made from (an idle policy's are the same: nothing to parse).
         self.last: dict[str, Snapshot] = {}
+        self.replies: dict[str, LiveReply] = {}
 
     async def run(self, stop: asyncio.Event) -> None:
         """Sample until ``stop`` is set (a flag, as the sweeper's loop; see there)."""
@@ -312,6 +321,7 @@ class Sampler:
             except Exception:  # Redis down or a transient fault: try again next round
                 log.warning("time-series sample failed; retrying", exc_info=True)
                 self.last.clear()
+                self.replies.clear()
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(interval):
                     await stop.wait()
@@ -321,6 +331,7 @@ class Sampler:
         interval = self.settings.interval_seconds
         if not await self.series.hold_lock(self.token, LOCK_ROUNDS * interval):
             self.last.clear()  # another process samples; read back its snapshots on takeover
+            self.replies.clear()
             self.revision = None
             return 0
         revision = await self.store.policies_revision()
@@ -328,6 +339,7 @@ class Sampler:
             self.policies = [config for config, _ in await self.store.list_policies()]
             names = {config.name for config in self.policies}
             self.last = {name: snap for name, snap in self.last.items() if name in names}
+            self.replies = {name: r for name, r in self.replies.items() if name in names}
             self.revision = revision
         unknown = [config.name for config in self.policies if config.name not in self.last]
         if unknown:
@@ -338,13 +350,22 @@ class Sampler:
         live = await self.series.read_live(self.policies)
         bucket = self.settings.bucket_seconds
         written: dict[str, Snapshot] = {}
-        for config, (counters, model) in zip(self.policies, live, strict=True):
-            if model is None:
-                continue
-            version, epoch, n, s = model
+        replies: dict[str, LiveReply] = {}
+        for config, reply in zip(self.policies, live, strict=True):
             previous = self.last.get(config.name)
             if previous is not None and previous.t < config.created_at:
                 previous = None  # a policy deleted and made again under this name
+            if previous is not None and self.replies.get(config.name) == reply:
+                # Idle since its last snapshot: nothing to parse; in a new bucket, the same
+                # figures again (the charts show the quiet minutes as zeros).
+                if previous.t // bucket != now // bucket:
+                    written[config.name] = dataclasses.replace(previous, t=now, previous=previous.t)
+                    replies[config.name] = reply
+                continue
+            counters, model = parse_live(config, reply)
+            if model is None:
+                continue
+            version, epoch, n, s = model
             K = config.n_arms
             arm_decisions = [counters.get(f"decisions:{k}", 0) for k in range(K)]
             snapshot = next_snapshot(
@@ -364,9 +385,11 @@ class Sampler:
                 # This one replaces the bucket's snapshot: it follows what that one followed.
                 snapshot.previous = previous.previous if snapshot.previous is not None else None
             written[config.name] = snapshot
+            replies[config.name] = reply
         if written:
             await self.series.write(written)
             self.last.update(written)
+            self.replies.update(replies)
         return len(written)
 
 

@@ -693,10 +693,14 @@ def print_timeseries_overhead(cells: list[Cell]) -> None:
         )
 
 
-def sampler_round_seconds(workdir: Path, policies: int, rounds: int = 200) -> dict[str, float]:
+def sampler_round_seconds(
+    workdir: Path, policies: int, rounds: int = 200, idle: bool = False
+) -> dict[str, float]:
     """CPU seconds of one time-series sampling round over ``policies`` policies of the
     benchmark's kinds, on a fresh redis-server: in the sampling process and in Redis. An upper
-    bound: every round writes every policy's snapshot anew (as when all of them see traffic)."""
+    bound: every round writes every policy's snapshot anew (as when all of them see traffic).
+    With ``idle``, the rounds of policies that see no traffic (read, compared, nothing written
+    within a bucket)."""
     import asyncio
 
     from app.policy_config import PolicyConfig
@@ -716,11 +720,14 @@ def sampler_round_seconds(workdir: Path, policies: int, rounds: int = 200) -> di
                     created_at=time.time() - 1,
                 )
             )
-        sampler = Sampler(store, SeriesSettings(interval_seconds=1, bucket_seconds=1))
+        bucket = 3600 if idle else 1
+        sampler = Sampler(store, SeriesSettings(interval_seconds=1, bucket_seconds=bucket))
         await sampler.sample()
         redis0, cpu0 = await redis_cpu(store), time.process_time()
         for _ in range(rounds):
-            sampler.last.clear()  # forget: every round reads back and writes every snapshot
+            if not idle:  # forget: every round reads back and writes every snapshot
+                sampler.last.clear()
+                sampler.replies.clear()
             await sampler.sample()
         cpu1, redis1 = time.process_time(), await redis_cpu(store)
         await store.close()
@@ -798,6 +805,12 @@ def print_sampler_alone() -> None:
                 f"{settings.interval_seconds:g} s (the default) that is "
                 f"{1e3 * (cost['api'] + cost['redis']) / settings.interval_seconds:.3f} ms of "
                 "CPU per second"
+            )
+        for policies in (20, 200):
+            cost = sampler_round_seconds(workdir, policies, rounds=50, idle=True)
+            print(
+                f"sampler round over {policies} idle policies: {1e3 * cost['api']:.2f} ms CPU in "
+                f"its process, {1e3 * cost['redis']:.2f} ms in Redis"
             )
         buckets = settings.retention_seconds // settings.bucket_seconds
         for arms, size in series_memory(workdir).items():

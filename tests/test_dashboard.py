@@ -23,9 +23,11 @@ import pytest
 from app.policy_config import PolicyConfig
 from app.store.redis_store import RedisStore
 from app.timeseries import (
+    LOCK,
     Sampler,
     SeriesSettings,
     SeriesStore,
+    Snapshot,
     arm_interval,
     next_snapshot,
     series_key,
@@ -255,6 +257,49 @@ def test_one_sampler_at_a_time_and_a_takeover_continues_the_series(
         await store.close()
 
     asyncio.run(scenario())
+
+
+def test_idle_policies_cost_the_sampler_two_reads_a_round_and_a_write_a_bucket(
+    redis_server: RedisServer,
+) -> None:
+    async def scenario() -> tuple[int, dict[str, int], dict[str, int], list[Snapshot]]:
+        store = RedisStore.from_url(redis_server.url, timeout=2, log_cap=1000, retention_seconds=60)
+        names = [f"idle-{i}-{uuid.uuid4().hex[:6]}" for i in range(30)]
+        for name in names:
+            config = PolicyConfig(name=name, algorithm="ucb", arms=("a", "b"), created_at=1.0)
+            assert await store.create_policy(config)
+        sampler = Sampler(store, SeriesSettings(interval_seconds=0.2, bucket_seconds=2))
+        await store.client.delete(LOCK)  # a sampler of another test may hold it still
+        while int(await sampler.series.server_time()) % 2:  # start at a bucket's start
+            await asyncio.sleep(0.05)
+        assert await sampler.sample() >= len(names)
+        sampled = len(sampler.policies)  # with those other tests left on this server
+
+        async def calls() -> dict[str, int]:
+            stats = await store.client.info("commandstats")
+            return {k.removeprefix("cmdstat_"): v["calls"] for k, v in stats.items()}
+
+        await store.client.config_resetstat()
+        for _ in range(3):  # the same bucket: read, compared, nothing written
+            assert await sampler.sample() == 0
+        within = await calls()
+        await asyncio.sleep(2.0)  # the next bucket: the same figures written once
+        await store.client.config_resetstat()
+        assert await sampler.sample() == sampled
+        across = await calls()
+        series = await sampler.series.snapshots(names[0])
+        for name in names:
+            await store.delete_policy(name)
+        await store.close()
+        return sampled, within, across, series
+
+    sampled, within, across, series = asyncio.run(scenario())
+    assert within.get("hgetall") == within.get("hmget") == 3 * sampled
+    assert not {"zadd", "zremrangebyscore", "expire"} & set(within)
+    assert across.get("zadd") == sampled
+    first, second = series
+    assert second.previous == first.t and second.counters == first.counters
+    assert (second.n, second.q, second.b) == (first.n, first.q, first.b)
 
 
 def test_a_series_keeps_only_its_retention_and_expires(redis_server: RedisServer) -> None:

@@ -314,7 +314,10 @@ def test_models_too_large_to_serve_quickly_are_refused(embedded_service: Service
 def test_idle_policies_cost_the_sweeper_almost_nothing(
     own_redis: RedisServer, tmp_path: Path
 ) -> None:
-    service = Service(tmp_path, redis_url=own_redis.url, workers=2)
+    # The sweeper alone: the dashboard's sampler (two reads per policy per round, counted in
+    # tests/test_dashboard.py) is off here.
+    off = {"SDM_TIMESERIES_INTERVAL_SECONDS": "0"}
+    service = Service(tmp_path, redis_url=own_redis.url, workers=2, env=off)
     admin = own_redis.client()
     with running(service), service.client() as client:
         names = [created(client, name=f"idle-{i:03d}-{uuid.uuid4().hex[:6]}") for i in range(200)]
