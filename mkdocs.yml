@@ -82,6 +82,7 @@ nav:
       - Policy gradients: policy-gradients.md
   - Service:
       - HTTP API: api.md
+      - Dashboard: dashboard.md
       - Sessions: sessions.md
       - Personalizer: personalizer.md
       - Deployment: deployment.md
