@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from sdm_core.usage import fail, needs_extra
+from sdm_core.cli_errors import fail, needs_extra
 
 
 def serve(

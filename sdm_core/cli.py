@@ -5,7 +5,7 @@ Typer app for a group of subcommands), as pytest plugins and Flask's CLI are: th
 ``simulate`` and ``evaluate``, the service ``serve``, the load tests ``loadtest``. A command's
 module is imported only when that command runs (``sdm --help`` imports them all), so ``sdm
 serve`` does not import the simulations, and a command whose extra is not installed says which
-one to install. Bad input exits with code 2 and a one-line message (:mod:`sdm_core.usage`).
+one to install. Bad input exits with code 2 and a one-line message (:mod:`sdm_core.cli_errors`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import typer
 from typer import _click as click  # typer's own copy of click, which its groups extend
 from typer.core import TyperGroup
 
-from sdm_core.usage import needs_extra
+from sdm_core.cli_errors import needs_extra
 
 #: The entry-point group of the commands.
 GROUP = "sdm.commands"

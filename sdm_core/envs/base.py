@@ -12,9 +12,8 @@ from __future__ import annotations
 from typing import Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from sdm_core.learner import FloatArray
 
 
 class BanditEnv(Protocol):

@@ -49,7 +49,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from sdm_core.dp import FloatArray
+from sdm_core.learner import FloatArray
 
 SEGMENTS = ("hiker", "gifter", "runner")
 SEGMENT_SHARES = (0.5, 0.3, 0.2)

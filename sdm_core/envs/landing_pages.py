@@ -14,14 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sdm_core.envs._common import (
-    check_arm,
-    check_n_pages,
-    check_profits,
-    profit_if_bought,
-    read_only,
-)
-from sdm_core.envs.base import FloatArray
+from sdm_core.envs.checks import check_arm, check_n_pages, check_profits, read_only
+from sdm_core.envs.draws import profit_if_bought
+from sdm_core.learner import FloatArray
 
 #: Ranges :meth:`LandingPages.random` draws purchase probabilities and profits from. Profits are in
 #: units of the largest order, so rewards lie in [0, 1] as UCB's bound (notes §2.1.2) assumes.

@@ -28,17 +28,15 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sdm_core.envs._common import (
+from sdm_core.envs.checks import (
     check_arm,
     check_context,
     check_n_pages,
     check_number,
     check_profits,
-    profit_if_bought,
     read_only,
-    segment_weights,
 )
-from sdm_core.envs.base import FloatArray
+from sdm_core.envs.draws import profit_if_bought, segment_weights
 from sdm_core.envs.visitors import (
     CONTEXT_DIM,
     FEATURE_NAMES,
@@ -51,6 +49,7 @@ from sdm_core.envs.visitors import (
     linear_score_range,
     sample_visitor,
 )
+from sdm_core.learner import FloatArray
 
 CATEGORIES = ("electronics", "fashion", "home")
 #: The features a page dict must have, exactly.

@@ -36,17 +36,16 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sdm_core.envs._common import (
+from sdm_core.envs.checks import (
     check_arm,
     check_context,
     check_n_pages,
     check_number,
     check_profits,
-    profit_if_bought,
     read_only,
-    segment_weights,
 )
-from sdm_core.envs.base import FloatArray
+from sdm_core.envs.draws import profit_if_bought, segment_weights
+from sdm_core.learner import FloatArray
 
 Link = Literal["linear", "logistic"]
 LINKS: tuple[Link, ...] = ("linear", "logistic")

@@ -10,12 +10,12 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
+from sdm_core.cli_errors import fail
 from sdm_core.ope.evaluate import evaluate, log_shape, reports_document
 from sdm_core.ope.logs import CHUNK_SIZE, LogFormatError, LoggedEvents, read_jsonl, read_parquet
 from sdm_core.ope.report import estimates_table, plot_estimates
 from sdm_core.ope.targets import parse_candidate
 from sdm_core.simulation.progress import progress_bar
-from sdm_core.usage import fail
 
 
 def evaluate_command(

@@ -27,11 +27,11 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from sdm_core.cli_errors import fail
 from sdm_core.envs import SEQUENTIAL_ENVS
 from sdm_core.rl.algorithms import ALGORITHMS, load, make_config
 from sdm_core.rl.curves import LearningCurve, plot_learning_curve
 from sdm_core.rl.vec_env import make_env
-from sdm_core.usage import fail
 
 
 def parse_params(pairs: list[str]) -> dict[str, str]:

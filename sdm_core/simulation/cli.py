@@ -19,6 +19,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from sdm_core.cli_errors import fail
 from sdm_core.envs import BANDIT_ENVS, ENVS, SEQUENTIAL_ENVS, make_env
 from sdm_core.envs.base import BanditEnv
 from sdm_core.simulation import (
@@ -40,7 +41,6 @@ from sdm_core.simulation.episodes import (
 )
 from sdm_core.simulation.report import episode_summary, plot_episode_returns
 from sdm_core.specs import ParamValue, PolicySpec
-from sdm_core.usage import fail
 
 #: Policies compared when no ``--policy`` is given; LinUCB joins them on contextual envs.
 DEFAULT_POLICIES = ("etc", "ucb", "epsilon_greedy", "thompson")

@@ -48,9 +48,8 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from sdm_core import dp
-from sdm_core.dp import FloatArray, IntArray
 from sdm_core.envs.landing_mdp import TabularModel
-from sdm_core.learner import Z_95, Decision, DiscretePolicy, Transition
+from sdm_core.learner import Z_95, Decision, DiscretePolicy, FloatArray, IntArray, Transition
 from sdm_core.policies import ALGORITHMS, make_policy
 from sdm_core.simulation.loop import ProgressCallback, reporting, rollout, seed_streams
 from sdm_core.simulation.runner import check_seeds, distinct_specs

@@ -12,8 +12,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from sdm_core.dp import FloatArray
-from sdm_core.learner import Z_95
+from sdm_core.learner import Z_95, FloatArray
 from sdm_core.simulation.episodes import EpisodeCurves, References
 from sdm_core.simulation.runner import RegretCurves
 

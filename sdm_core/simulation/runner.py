@@ -37,8 +37,8 @@ from functools import cached_property
 
 import numpy as np
 
-from sdm_core.envs.base import BanditEnv, FloatArray
-from sdm_core.learner import Z_95, DiscretePolicy
+from sdm_core.envs.base import BanditEnv
+from sdm_core.learner import Z_95, DiscretePolicy, FloatArray
 from sdm_core.policies import ALGORITHMS, make_policy
 from sdm_core.simulation.loop import (
     Actor,

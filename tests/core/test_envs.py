@@ -20,9 +20,9 @@ from sdm_core.envs import (
     make_env,
     sample_visitor,
 )
-from sdm_core.envs.base import FloatArray
 from sdm_core.envs.page_features import PAGE_DIM, PAGE_FEATURE_NAMES
 from sdm_core.envs.visitors import AGE_RANGE, CONTEXT_DIM, FEATURE_NAMES, daypart
+from sdm_core.learner import FloatArray
 
 ENV_NAMES = sorted(BANDIT_ENVS)
 VISITOR = {"age": 31, "gender": "f", "country": "fr", "hour": 14, "device": "mobile"}

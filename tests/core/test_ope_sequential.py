@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sdm_core.dp import FloatArray, IntArray, one_hot, policy_evaluation, value_iteration
+from sdm_core.dp import one_hot, policy_evaluation, value_iteration
 from sdm_core.envs.landing_mdp import (
     ACTION_NAMES,
     CATEGORIES,
@@ -23,6 +23,7 @@ from sdm_core.envs.landing_mdp import (
     LandingPageMDP,
     visitor_response,
 )
+from sdm_core.learner import FloatArray, IntArray
 from sdm_core.ope.estimate import Estimate
 from sdm_core.ope.logs import DONE, LogFormatError, LoggedEvents, read_jsonl
 from sdm_core.ope.sequential import SEQUENTIAL_ESTIMATORS, _session_hash, estimate_sessions

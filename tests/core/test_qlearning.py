@@ -11,6 +11,7 @@ import pytest
 
 from sdm_core import dp
 from sdm_core.envs import LandingPageMDP
+from sdm_core.learner import FloatArray
 from sdm_core.simulation.episodes import reference_values, simulate_episodes
 from sdm_core.tabular import QLearning
 
@@ -60,7 +61,7 @@ GO, STOP = 0, 1
 GAMMA = 0.9
 
 
-def chain_model() -> tuple[dp.FloatArray, dp.FloatArray]:
+def chain_model() -> tuple[FloatArray, FloatArray]:
     """Three states in a row; ``stop`` ends the episode with a sure reward (1, 0.5, 1), ``go``
     moves on: 0 -> 1 surely, 1 -> 2 with probability 0.5 (else the episode ends), and in 2 it
     ends with reward 3 or 1, equally likely. By hand, with gamma = 0.9::

@@ -14,8 +14,8 @@ import pytest
 
 from sdm_core.bandits import ExploreThenCommit, LinUCB
 from sdm_core.bandits.etc import default_m
-from sdm_core.envs.base import BanditEnv, FloatArray
-from sdm_core.learner import Z_95, Decision, Transition
+from sdm_core.envs.base import BanditEnv
+from sdm_core.learner import Z_95, Decision, FloatArray, Transition
 from sdm_core.simulation import (
     Policy,
     PolicyFactory,

@@ -1,4 +1,5 @@
-"""Checks and draws shared by the simulated users of notes §2 (not part of the public API)."""
+"""Checks of the simulated users' parameters and inputs (notes §2), shared by the environments:
+each raises a ``ValueError`` that names the value."""
 
 from __future__ import annotations
 
@@ -7,11 +8,7 @@ import numbers
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sdm_core.envs.base import FloatArray
-
-#: Weight ranges of a segment's favourite and of the other values, as fractions of a block's cap.
-FAVOURITE = (0.9, 1.0)
-OTHER = (0.0, 0.1)
+from sdm_core.learner import FloatArray
 
 
 def read_only(values: ArrayLike, name: str, ndim: int) -> FloatArray:
@@ -79,24 +76,3 @@ def check_arm(arm: int, n_arms: int) -> int:
     if isinstance(arm, bool) or not isinstance(arm, int | np.integer) or not 0 <= arm < n_arms:
         raise ValueError(f"arm must be an integer in [0, {n_arms}), got {arm!r}")
     return int(arm)
-
-
-def profit_if_bought(profit: float, p: float, rng: np.random.Generator) -> float:
-    """One visit's reward ``profit * Bernoulli(p)``, from a single uniform draw of ``rng``."""
-    return float(profit) if rng.random() < p else 0.0
-
-
-def segment_weights(rng: np.random.Generator, n_rows: int, n_cols: int, cap: float) -> FloatArray:
-    """A ``(n_rows, n_cols)`` block of weights in ``[0, cap]`` in which each row has a favourite.
-
-    Each row (a page, or a visitor segment) gets ``cap * U(0.9, 1)`` on its favourite column and
-    ``cap * U(0, 0.1)`` on the others. Favourites cycle through a random permutation of the
-    columns, so rows favour different columns and every column is some row's favourite once
-    there are enough rows; that is what makes the best page differ between visitors. A single
-    column is a yes/no choice: a row favours either the column or its absence.
-    """
-    n_choices = max(n_cols, 2)
-    favourite = rng.permutation(n_choices)[np.arange(n_rows) % n_choices]
-    weights = cap * rng.uniform(*OTHER, size=(n_rows, n_choices))
-    weights[np.arange(n_rows), favourite] = cap * rng.uniform(*FAVOURITE, size=n_rows)
-    return weights[:, :n_cols]
