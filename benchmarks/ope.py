@@ -34,9 +34,10 @@ from typing import Any
 
 import numpy as np
 
-from sdm_core.ope.estimators import Z_95, estimate_bandit
+from sdm_core.ope.bandit import estimate_bandit
 from sdm_core.ope.logs import CHUNK_SIZE, FloatArray, LoggedEvents
 from sdm_core.ope.reward_model import assign_folds, fit_reward_model
+from sdm_core.ope.uncertainty import Z_95
 
 K, D = 10, 20
 REPLICATES = 200

@@ -21,7 +21,7 @@ from rich.table import Table
 
 from sdm_core.envs import ENVS, make_env
 from sdm_core.envs.base import BanditEnv
-from sdm_core.ope.cli import evaluate_command
+from sdm_core.ope.cli import evaluate_command, log_app
 from sdm_core.simulation import (
     RegretCurves,
     check_specs,
@@ -184,6 +184,7 @@ def simulate(
 
 
 app.command("evaluate")(evaluate_command)
+app.add_typer(log_app)
 
 
 @app.command()

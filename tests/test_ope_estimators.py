@@ -14,8 +14,9 @@ import pytest
 
 from sdm_core.envs import all_visitors, make_env
 from sdm_core.learner import DiscretePolicy, Transition
+from sdm_core.ope.bandit import estimate_bandit
 from sdm_core.ope.estimate import Estimate
-from sdm_core.ope.estimators import BANDIT_ESTIMATORS, estimate_bandit
+from sdm_core.ope.estimators import BANDIT_ESTIMATORS
 from sdm_core.ope.logs import FloatArray, IntArray, LoggedEvents
 from sdm_core.ope.reward_model import assign_folds, fit_reward_model
 from sdm_core.ope.uncertainty import PoissonBootstrap, StreamingMoments, poisson_weights
@@ -402,7 +403,10 @@ def test_ridge_reward_model_is_cross_fitted_and_recovers_a_linear_model() -> Non
     np.testing.assert_allclose(q, np.einsum("nkd,kd->nk", x, theta) + 0.3, atol=1e-3)
 
 
-def test_logistic_reward_model_solves_the_penalised_likelihood() -> None:
+def test_logistic_reward_model_solves_the_penalised_likelihood_with_a_free_intercept() -> None:
+    """The coefficients are penalized, the intercept is not: at the optimum the intercept's
+    score is zero, so the mean prediction on each model's training events is their mean reward
+    (what keeps the model calibrated on rare rewards)."""
     rng = np.random.default_rng(6)
     n = 3000
     x = rng.normal(size=(n, 2))
@@ -418,8 +422,10 @@ def test_logistic_reward_model_solves_the_penalised_likelihood() -> None:
             rows = (fold != f) & (arms == arm)
             phi = np.column_stack([x[rows], np.ones(int(rows.sum()))])
             p = 1 / (1 + np.exp(-phi @ model.theta[f, arm]))
-            gradient = phi.T @ (rewards[rows] - p) - 1.0 * model.theta[f, arm]
+            penalty = np.array([1.0, 1.0, 0.0])  # ridge=1.0 on every coefficient but one
+            gradient = phi.T @ (rewards[rows] - p) - penalty * model.theta[f, arm]
             assert np.abs(gradient).max() < 1e-5  # the penalised score is zero: converged
+            assert p.mean() == pytest.approx(rewards[rows].mean(), abs=1e-8)
             np.testing.assert_allclose(model.theta[f, arm], truth[arm], atol=0.35)
 
 

@@ -1,14 +1,20 @@
 """Offline evaluation of candidate policies on a policy's own event log.
 
 The route writes the joined log (what ``GET .../events`` exports) to a temporary JSON-lines file,
-at most ``SDM_EVALUATE_MAX_EVENTS`` decisions, and runs :func:`sdm_core.ope.evaluate.evaluate`
-on it in a worker thread: the same code and the same file contents as ``sdm evaluate --log`` on
-the export, so both give the same numbers. Memory stays flat (the estimators stream the file),
-and a run longer than ``SDM_EVALUATE_TIMEOUT_SECONDS`` is stopped with a 503.
+at most ``SDM_EVALUATE_MAX_EVENTS`` decisions, and runs :func:`sdm_core.ope.evaluate_log` on it
+in a worker thread: the same call on the same file contents as ``sdm evaluate --log`` on the
+export, so both give the same numbers. The log is read once into its columnar cache, memory
+stays flat (every pass streams the cache), and a run longer than
+``SDM_EVALUATE_TIMEOUT_SECONDS`` is stopped with a 503.
 
-A log of multi-slot Personalizer decisions is evaluated as a whole (every slot's decision is an
-event) and slot by slot, under ``slots`` (the :data:`MAX_SLOTS` most frequent slots with at
-least ``SDM_EVALUATE_MIN_EVENTS`` rewarded decisions); ``slot`` evaluates one slot alone.
+A candidate is a spec, a config or ``to_dict()``, ``{"policy": "<name>"}`` (that live policy as it
+is now), or another system's policy as its distribution for each logged event,
+``{"label": ..., "probabilities": {"<event_id>": {"<arm>": p, ...}, ...}}``. Reward predictions
+may be given the same way (``reward_predictions``). Every answer has the logging policy's
+observed value and a uniform-random baseline (``baseline_arm`` adds one); ``since`` and
+``until`` restrict it to a time range. A log of multi-slot decisions is evaluated as a whole
+(every slot's decision is an event) and slot by slot, under ``slots`` (the most frequent slots
+with at least ``SDM_EVALUATE_MIN_EVENTS`` rewarded decisions); ``slot`` evaluates one slot alone.
 """
 
 from __future__ import annotations
@@ -18,9 +24,9 @@ import json
 import tempfile
 import time
 from collections import Counter
-from collections.abc import Iterator
+from datetime import datetime
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict, Field
@@ -32,23 +38,27 @@ from app.auth import AdminKey
 from app.errors import ProblemError, bad_input, policy_not_found
 from app.policy_config import PolicyConfig
 from app.schemas import PolicyName
-from app.settings import Settings
 from app.store.redis_store import RedisStore
-from sdm_core.ope.evaluate import DEFAULT_BANDIT, DEFAULT_SEQUENTIAL, evaluate, reports_document
-from sdm_core.ope.logs import LogFormatError, LoggedEvents, read_jsonl
-from sdm_core.ope.targets import Candidate, parse_candidate
+from sdm_core.ope import evaluate_log
+from sdm_core.ope.cache import PerEvent
+from sdm_core.ope.estimators import parse_estimators
+from sdm_core.ope.evaluate import DEFAULT_SEQUENTIAL, MAX_SLOTS, Evaluation, Progress
+from sdm_core.ope.logs import LogFormatError
+from sdm_core.ope.targets import AnyCandidate, candidate_from
 
 router = APIRouter(prefix="/v1/policies", tags=["evaluation"])
-#: The most slots of a multi-slot log evaluated one by one (each is a pass over the log).
-MAX_SLOTS = 20
 
 CandidateConfig = Annotated[
     str | dict[str, Any],
     Field(
         description="A spec (linucb:alpha=0.5, learns from the log), a config object "
-        "(algorithm, params, exploration, label, and state for a fixed policy), or "
-        '{"policy": "<name>"}: that live policy as it is now.'
+        "(algorithm, params, exploration, label, and state for a fixed policy), "
+        '{"policy": "<name>"}: that live policy as it is now, or another system\'s policy: '
+        '{"label": "...", "probabilities": {"<event_id>": {"<arm>": 0.2, ...}, ...}}.'
     ),
+]
+Moment = Annotated[
+    float | datetime, Field(description="Seconds since the epoch, or an ISO 8601 date and time.")
 ]
 
 
@@ -63,8 +73,9 @@ class EvaluateRequest(BaseModel):
                         {"algorithm": "epsilon_greedy", "params": {"epsilon": 0.1}},
                         {"policy": "home-v2"},
                     ],
-                    "estimators": ["ips", "snips", "dr", "replay"],
+                    "estimators": ["ips", "snips", "dr", "switch_dr", "replay"],
                     "bootstrap": 200,
+                    "baseline_arm": "a",
                 }
             ]
         },
@@ -73,8 +84,8 @@ class EvaluateRequest(BaseModel):
     candidates: list[CandidateConfig] = Field(min_length=1, max_length=20)
     estimators: list[str] | None = Field(
         None,
-        description="Default: all that apply (ips, snips, dm, dr, replay; sessions: "
-        "pdis, wpdis, pddr).",
+        description="Default: ips, snips, dm, dr, replay (sessions: pdis, wpdis, pddr); also "
+        "clipped_ips, sndr, switch_dr, dr_os, with their tuning (switch_dr:lambda=auto).",
     )
     bootstrap: int = Field(200, ge=0, le=2000, description="Bootstrap replicates (0: none).")
     seed: int = 0
@@ -83,8 +94,23 @@ class EvaluateRequest(BaseModel):
         None, ge=1, description="Read at most this many decisions (default: the server's cap)."
     )
     slot: str | None = Field(
-        None, description="Multi-slot Personalizer logs: evaluate this slot's decisions only."
+        None, description="Multi-slot logs: evaluate this slot's decisions only."
     )
+    reward_model: Literal["ridge", "logistic"] = Field(
+        "ridge", description="The reward model of DM and the DR family."
+    )
+    reward_structure: Literal["auto", "per_arm", "pooled"] = Field(
+        "auto", description="Pooled over arms with action features (auto: for per-arm contexts)."
+    )
+    fold_seed: int = Field(0, description="Seed of the reward model's cross-fitting folds.")
+    reward_predictions: dict[str, Any] | None = Field(
+        None,
+        description='Your own reward predictions instead of a fitted model: {"<event_id>": '
+        '{"<arm>": q, ...}, ...}.',
+    )
+    baseline_arm: str | None = Field(None, description="Also report always this arm.")
+    since: Moment | None = Field(None, description="Evaluate the decisions from then on.")
+    until: Moment | None = Field(None, description="Evaluate the decisions before then.")
 
 
 class DeadlineExceededError(Exception):
@@ -96,10 +122,10 @@ class DeadlineExceededError(Exception):
     dependencies=[AdminKey],
     responses=problems(401, 403, 404, 413, 422, 503),
     summary="Estimate how candidate policies would have done on this policy's log",
-    description="Runs the offline estimators of sdm_core.ope on the policy's own logged "
-    "decisions, as `sdm evaluate` does on the exported log, and returns every candidate's "
-    "estimates (value, 95% normal and bootstrap intervals, effective sample size, diagnostics, "
-    "warnings), best first.",
+    description="Runs sdm_core.ope.evaluate_log on the policy's own logged decisions, as "
+    "`sdm evaluate` does on the exported log, and returns every candidate's estimates (value, "
+    "95% normal and bootstrap intervals, effective sample size, diagnostics, warnings), best "
+    "first, next to the logging policy's observed value and the baselines.",
 )
 async def evaluate_policy(
     name: PolicyName, body: EvaluateRequest, store: StoreDep, settings: SettingsDep
@@ -107,19 +133,15 @@ async def evaluate_policy(
     config = await store.get_config(name)
     if config is None:
         raise policy_not_found(name)
-    sequential = config.kind == "qlearning"
-    allowed = DEFAULT_SEQUENTIAL if sequential else DEFAULT_BANDIT
-    wrong = [name for name in body.estimators or () if name not in allowed]
-    if wrong:
-        raise bad_input(
-            f"estimators {wrong} do not apply to this log; choose from {allowed}", "estimators"
-        )
+    check_options(config, body)
     limit = min(body.max_events or settings.evaluate_max_events, settings.evaluate_max_events)
     with tempfile.TemporaryDirectory(prefix="sdm-evaluate-") as directory:
         log = Path(directory) / "events.jsonl"
-        rewarded, by_slot_count = await export_log(store, name, log, limit)
+        rewarded, by_slot = await export_log(store, name, log, limit)
         if body.slot is not None:
-            rewarded = by_slot_count[body.slot]
+            if body.slot not in by_slot:
+                raise bad_input(f"the log has no decision of slot {body.slot!r}", "slot")
+            rewarded = by_slot[body.slot]
         if rewarded < settings.evaluate_min_events:
             raise ProblemError(
                 422,
@@ -128,18 +150,15 @@ async def evaluate_policy(
                 f"an evaluation needs at least {settings.evaluate_min_events}",
                 "name",
             )
-        candidates = [await resolve_candidate(store, config, c) for c in body.candidates]
+        candidates = [await resolve_candidate(store, config, c, rewarded) for c in body.candidates]
         deadline = time.monotonic() + settings.evaluate_timeout_seconds
-        by_slot: dict[str, list[Any]] = {}
-        slots = [] if body.slot is not None else slots_to_evaluate(by_slot_count, settings)
+        slots = (
+            [] if body.slot is not None else frequent_slots(by_slot, settings.evaluate_min_events)
+        )
         try:
-            reports = await asyncio.to_thread(
-                run_evaluation, log, config, candidates, body, deadline, body.slot
+            result = await asyncio.to_thread(
+                run_evaluation, log, config, candidates, body, slots, deadline
             )
-            for slot in slots:
-                by_slot[slot] = await asyncio.to_thread(
-                    run_evaluation, log, config, candidates, body, deadline, slot
-                )
         except DeadlineExceededError:
             raise ProblemError(
                 503,
@@ -151,16 +170,40 @@ async def evaluate_policy(
             ) from None
         except (LogFormatError, ValueError) as error:
             raise bad_input(str(error), "candidates") from None
-    document = reports_document(
-        reports, policy=name, events=rewarded, seed=body.seed, bootstrap=body.bootstrap
-    )
-    if body.slot is not None:
-        document["slot"] = body.slot
-    if by_slot:
-        document["slots"] = {
-            slot: reports_document(slot_reports) for slot, slot_reports in by_slot.items()
-        }
-    return document
+    return result.to_dict(policy=name, seed=body.seed, bootstrap=body.bootstrap)
+
+
+def check_options(config: PolicyConfig, body: EvaluateRequest) -> None:
+    """A 422 naming the field for options that do not fit the policy's log."""
+    sequential = config.kind == "qlearning"
+    if body.estimators is not None:
+        if sequential:
+            wrong = [e for e in body.estimators if e not in DEFAULT_SEQUENTIAL]
+            if wrong:
+                raise bad_input(
+                    f"estimators {wrong} do not apply to this log of sessions; choose from "
+                    f"{list(DEFAULT_SEQUENTIAL)}",
+                    "estimators",
+                )
+        else:
+            try:
+                parse_estimators([e for e in body.estimators if e != "replay"] or ["ips"])
+            except ValueError as error:
+                raise bad_input(f"{error} (or replay)", "estimators") from None
+    if body.baseline_arm is not None and body.baseline_arm not in config.arms:
+        raise bad_input(
+            f"baseline_arm {body.baseline_arm!r} is not an arm of the policy: {list(config.arms)}",
+            "baseline_arm",
+        )
+    since, until = seconds(body.since), seconds(body.until)
+    if since is not None and until is not None and not since < until:
+        raise bad_input("since must come before until", "since")
+
+
+def seconds(moment: float | datetime | None) -> float | None:
+    if isinstance(moment, datetime):
+        return moment.timestamp()
+    return moment
 
 
 async def export_log(
@@ -179,16 +222,17 @@ async def export_log(
     return rewarded, slots
 
 
-def slots_to_evaluate(counts: Counter[str], settings: Settings) -> list[str]:
-    """The slots evaluated one by one: the :data:`MAX_SLOTS` most frequent of those with at
-    least ``SDM_EVALUATE_MIN_EVENTS`` rewarded decisions (slot ids come from clients)."""
+def frequent_slots(counts: Counter[str], min_events: int) -> list[str]:
+    """The slots evaluated one by one: the :data:`~sdm_core.ope.evaluate.MAX_SLOTS` most
+    frequent of those with at least ``min_events`` rewarded decisions (slot ids come from
+    clients)."""
     frequent = counts.most_common(MAX_SLOTS)
-    return [slot for slot, n in frequent if n >= settings.evaluate_min_events]
+    return [slot for slot, n in frequent if n >= min_events]
 
 
 async def resolve_candidate(
-    store: RedisStore, config: PolicyConfig, candidate: str | dict[str, Any]
-) -> Candidate:
+    store: RedisStore, config: PolicyConfig, candidate: str | dict[str, Any], events: int
+) -> AnyCandidate:
     """The candidate for ``config``'s log; ``{"policy": name}`` is that policy's current model."""
     if isinstance(candidate, dict) and "policy" in candidate:
         other = await store.get_config(str(candidate["policy"]))
@@ -205,11 +249,12 @@ async def resolve_candidate(
             "label": candidate.get("label", other.name),
         }
     try:
-        return parse_candidate(
+        return candidate_from(
             candidate,
             arm_names=config.arms,
             context_dim=config.context_dim,
             n_states=config.n_states,
+            n_events=events,
         )
     except ValueError as error:
         raise bad_input(str(error), "candidates") from None
@@ -218,29 +263,38 @@ async def resolve_candidate(
 def run_evaluation(
     log: Path,
     config: PolicyConfig,
-    candidates: list[Candidate],
+    candidates: list[AnyCandidate],
     body: EvaluateRequest,
+    slots: list[str],
     deadline: float,
-    slot: str | None,
-) -> list[Any]:
-    """The evaluation itself (of one slot's decisions if ``slot``), in a worker thread, stopped
-    at the ``deadline`` (``time.monotonic()``)."""
+) -> Evaluation:
+    """The evaluation itself, in a worker thread, stopped at the ``deadline``
+    (``time.monotonic()``)."""
 
-    def check_deadline(_: int) -> None:
-        if time.monotonic() > deadline:
-            raise DeadlineExceededError
+    class Deadline(Progress):
+        def advance(self, events: int) -> None:
+            if time.monotonic() > deadline:
+                raise DeadlineExceededError
 
-    def source() -> Iterator[LoggedEvents]:
-        return read_jsonl(log, arm_names=config.arms, context_dim=config.context_dim, slot=slot)
-
-    return evaluate(
-        source,
+    predictions = body.reward_predictions
+    return evaluate_log(
+        log,
         candidates,
         body.estimators,
-        sequential=config.kind == "qlearning",
+        arm_names=config.arms,
+        context_dim=config.context_dim,
+        reward_model=body.reward_model,
+        structure=body.reward_structure,
+        fold_seed=body.fold_seed,
+        reward_predictions=None if predictions is None else PerEvent(by_event=predictions),
+        baseline_arm=body.baseline_arm,
+        since=seconds(body.since),
+        until=seconds(body.until),
+        slot=body.slot,
+        slots=slots,
         n_states=config.n_states,
         gamma=body.gamma,
         bootstrap=body.bootstrap,
         seed=body.seed,
-        progress=check_deadline,
+        progress=Deadline(),
     )

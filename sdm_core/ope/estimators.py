@@ -1,42 +1,57 @@
-"""Off-policy estimators for bandit logs: IPS, SNIPS, DM and DR, streamed chunk by chunk.
+"""Off-policy estimators for bandit logs, each a small object: the per-event columns it adds to
+the one streaming pass (:mod:`sdm_core.ope.bandit`), its value and variance from their moments,
+and its warnings.
 
 Given a log of ``n`` decisions ``(x_i, a_i, r_i)`` drawn by a logging policy ``pi_0`` that recorded
 its propensity ``pi_0(a_i|x_i)``, each estimator estimates the value of a target policy ``pi_e``,
 ``V(pi_e) = E_x[sum_a pi_e(a|x) q(x, a)]`` with ``q(x, a) = E[r | x, a]``. With the importance
-weight ``w_i = pi_e(a_i|x_i) / pi_0(a_i|x_i)`` and a reward model ``q_hat`` (see
-:mod:`sdm_core.ope.reward_model`), the definitions are those of Open Bandit Pipeline (Saito et al.
-2021, ``obp.ope.estimators``)::
+weight ``w_i = pi_e(a_i|x_i) / pi_0(a_i|x_i)``, a reward model ``q_hat`` (see
+:mod:`sdm_core.ope.reward_model`), ``dm_i = sum_a pi_e(a|x_i) q_hat(x_i, a)`` and the residual
+``e_i = r_i - q_hat(x_i, a_i)``, the definitions are those of Open Bandit Pipeline (Saito et al.
+2021, ``obp.ope``; its class names on the right)::
 
-    ips    V = (1/n) sum_i w_i r_i                                  InverseProbabilityWeighting
-    snips  V = sum_i w_i r_i / sum_i w_i                 SelfNormalizedInverseProbabilityWeighting
-    dm     V = (1/n) sum_i sum_a pi_e(a|x_i) q_hat(x_i, a)                         DirectMethod
-    dr     V = (1/n) sum_i [sum_a pi_e(a|x_i) q_hat(x_i, a)
-                            + w_i (r_i - q_hat(x_i, a_i))]                         DoublyRobust
+    ips          V = (1/n) sum_i w_i r_i                        InverseProbabilityWeighting
+    snips        V = sum_i w_i r_i / sum_i w_i       SelfNormalizedInverseProbabilityWeighting
+    dm           V = (1/n) sum_i dm_i                                         DirectMethod
+    dr           V = (1/n) sum_i [dm_i + w_i e_i]                             DoublyRobust
+    clipped_ips  V = (1/n) sum_i min(w_i, lambda) r_i     InverseProbabilityWeighting(lambda_)
+    sndr         V = (1/n) sum_i dm_i + sum_i w_i e_i / sum_i w_i   SelfNormalizedDoublyRobust
+    switch_dr    V = (1/n) sum_i [dm_i + 1{w_i <= lambda} w_i e_i]          SwitchDoublyRobust
+    dr_os        V = (1/n) sum_i [dm_i + lambda w_i / (w_i^2 + lambda) e_i]
+                                                                 DoublyRobustWithShrinkage
 
 IPS is unbiased when ``pi_0(a|x) > 0`` wherever ``pi_e(a|x) > 0`` (Horvitz and Thompson 1952;
 Strehl et al. 2010); SNIPS trades a small bias for a lower variance and values that stay in the
 range of the rewards (Swaminathan and Joachims 2015); DM is as good as its model (Beygelzimer and
 Langford 2009); DR is unbiased if either the propensities or the model are right, with the lower
-variance of the two (Dudik, Langford and Li 2011). ``q_hat`` is cross-fitted: each event's
-prediction comes from a model fitted on the other folds of the log.
+variance of the two (Dudik, Langford and Li 2011), and SNDR normalizes its correction as SNIPS
+does (Kallus and Uehara 2019). Clipping the weights at ``lambda`` (Strehl et al. 2010), switching
+to the model alone where a weight exceeds ``lambda`` (Switch-DR, Wang, Agarwal and Dudik 2017)
+and shrinking every weight to ``lambda w / (w^2 + lambda)`` (DR with optimistic shrinkage,
+Su, Dimakopoulou, Krishnamurthy and Dudik 2020) trade bias for variance; ``lambda = inf`` is
+IPS and DR again, ``lambda = 0`` (switch, shrinkage) DM.
 
-Streaming: memory stays flat in the log's length. ``source()`` is read once to fit the reward
-model (only for DM and DR; once per Newton iteration for ``reward_model="logistic"``), then once
-more, the final pass, in which ``target`` is called exactly once per chunk, in log order, and
-every figure is accumulated chunk by chunk: the means and co-moments of the per-event
-contributions, the Poisson bootstrap's replicate sums, the diagnostics.
+Their ``lambda`` is a number, or ``None`` (``"auto"`` in a spec) for a data-driven choice among
+:attr:`~TunedEstimator.lambdas`, as OBP's ``...Tuning`` estimators make it:
 
-Intervals, both at 95% (:mod:`sdm_core.ope.uncertainty`):
+- ``tuning="slope"`` (the default, as OBP's): SLOPE (Su, Srinath and Krishnamurthy 2020), in
+  the SLOPE++ form of Tucker and Lee 2021: the candidates sorted by the width of their
+  confidence bound, widest (least biased) first, each kept while its estimate lies within
+  ``cnf_i + (sqrt(6) - 1) cnf_j`` of every one kept before; the last one kept wins. ``cnf`` is
+  the half-width of a one-sided Student-t bound at level ``1 - delta``.
+- ``tuning="mse"``: the candidate of least estimated mean squared error, the variance of the
+  estimate plus the square of a high-probability bound on its bias (Su et al. 2020, section 5):
+  ``|mean((w - w_hat) e)| + sqrt(2 mean(w^2) log(2/delta) / n) + 2 max(w) log(2/delta) / (3 n)``
+  (``e = r`` for clipped IPS).
 
-- normal: ``V +- 1.96 se``, ``se`` from the per-event contributions' variance; SNIPS by the delta
-  method (its contributions are ``w_i (r_i - V) / mean(w)``); DM adds the delta-method variance of
-  its reward model (:class:`~sdm_core.ope.reward_model.ModelUncertainty`), since its per-event
-  contributions alone treat ``q_hat`` as known.
-- bootstrap: the percentile interval of the Poisson bootstrap, each event's weights keyed by its
-  position in the log. The reward model is not refitted per replicate: DR needs no refit (its
-  correction term carries the model's error), and each DM replicate adds an independent normal
-  draw with the model's delta-method variance, a linearised parametric bootstrap of its
-  coefficients (exact for ridge, whose ``q_hat`` is linear in them).
+Every candidate's columns are accumulated in the one pass, so the choice costs no second pass;
+the interval is then that of the chosen estimator, as OBP's ``estimate_interval_with_tuning``.
+
+Intervals, both at 95% (:mod:`sdm_core.ope.uncertainty`): ``V +- 1.96 se``, ``se`` from the
+per-event contributions' variance; ratios (SNIPS, SNDR) by the delta method; DM adds the
+delta-method variance of its reward model (:class:`~sdm_core.ope.reward_model.ModelUncertainty`),
+since its per-event contributions alone treat ``q_hat`` as known. The bootstrap interval is
+the percentile interval of the Poisson bootstrap of the same columns.
 
 References:
     Yuta Saito, Shunsuke Aihara, Megumi Matsutani and Yusuke Narita. "Open Bandit Dataset and
@@ -52,390 +67,599 @@ References:
     KDD 2009.
     Miroslav Dudik, John Langford and Lihong Li. "Doubly Robust Policy Evaluation and Learning."
     ICML 2011.
+    Nathan Kallus and Masatoshi Uehara. "Intrinsically Efficient, Stable, and Bounded Off-Policy
+    Evaluation for Reinforcement Learning." NeurIPS 2019.
+    Yu-Xiang Wang, Alekh Agarwal and Miroslav Dudik. "Optimal and Adaptive Off-policy
+    Evaluation in Contextual Bandits." ICML 2017.
+    Yi Su, Maria Dimakopoulou, Akshay Krishnamurthy and Miroslav Dudik. "Doubly Robust
+    Off-Policy Evaluation with Shrinkage." ICML 2020.
+    Yi Su, Pavithra Srinath and Akshay Krishnamurthy. "Adaptive Estimator Selection for
+    Off-Policy Evaluation." ICML 2020.
+    George Tucker and Jonathan Lee. "Improved Estimator Selection for Off-Policy Evaluation."
+    Workshop on Reinforcement Learning Theory, ICML 2021.
 
->>> import numpy as np
->>> from sdm_core.ope.logs import LoggedEvents
->>> log = LoggedEvents(arm_names=("a", "b"), event_ids=np.array(["e1", "e2", "e3", "e4"]),
-...     timestamps=np.full(4, np.nan), arms=np.array([0, 1, 0, 1]),
-...     propensities=np.full(4, 0.5), rewards=np.array([1.0, 0.0, 1.0, 1.0]),
-...     eligible=np.ones((4, 2), dtype=bool))
->>> always_a = lambda chunk: np.tile([1.0, 0.0], (len(chunk), 1))
->>> result = estimate_bandit(lambda: [log], always_a, ["ips", "snips"], bootstrap=0)
->>> result["ips"].value, result["snips"].value, result["ips"].effective_sample_size
-(1.0, 1.0, 2.0)
+>>> parse_estimator("switch_dr:lambda=50").candidates, parse_estimator("dr_os").spec
+((50.0,), 'dr_os')
+>>> split_estimators("ips,clipped_ips:lambda=10,tuning=mse,dr")
+['ips', 'clipped_ips:lambda=10,tuning=mse', 'dr']
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from collections.abc import Callable, Iterable, Sequence
-from typing import Any, Literal
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields
+from functools import cached_property
+from statistics import NormalDist
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from sdm_core.ope.estimate import Estimate
-from sdm_core.ope.logs import FloatArray, LoggedEvents
-from sdm_core.ope.reward_model import (
-    REWARD_MODELS,
-    ModelUncertainty,
-    RewardModel,
-    assign_folds,
-    check_folds,
-    fit_reward_model,
-    thin_matmul,
-)
-from sdm_core.ope.uncertainty import Z_95 as Z_95  # re-exported for benchmarks/ope.py
-from sdm_core.ope.uncertainty import (
-    PoissonBootstrap,
-    StreamingMoments,
-    check_bootstrap,
-    effective_sample_size,
-    ess_warning,
-    normal_interval,
-    percentile_interval,
-    standard_error,
-)
+from sdm_core.ope.logs import FloatArray, IntArray, LoggedEvents
 
-#: The target's probability of each arm for each event of a chunk, ``(n, K)``.
-TargetProbabilities = Callable[[LoggedEvents], FloatArray]
-#: Each call starts a fresh pass over the log.
-LogSource = Callable[[], Iterable[LoggedEvents]]
+Tuning = Literal["slope", "mse"]
+#: The candidates of a data-driven ``lambda``: weights above it are clipped, switched, shrunk.
+CLIP_LAMBDAS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, math.inf)
+#: Switch-DR's also include 0 (DM).
+SWITCH_LAMBDAS = (0.0, *CLIP_LAMBDAS)
+#: Shrinkage ``lambda w / (w^2 + lambda)`` leaves ``w`` nearly whole for ``w^2 << lambda``.
+SHRINKAGE_LAMBDAS = (0.0, 0.1, 1.0, 10.0, 100.0, 1e3, 1e4, 1e5, 1e6, math.inf)
+#: SLOPE++'s constant (Tucker and Lee 2021).
+SLOPE_C = math.sqrt(6.0) - 1.0
+#: A tuned estimator warns when its ``lambda`` changes the weights of more than this share.
+MODIFIED_SHARE = 0.01
+
+
+class Terms:
+    """The per-event quantities of a block of events under one target, each computed once and
+    only if an estimator asks for it."""
+
+    def __init__(self, chunk: LoggedEvents, pi: FloatArray, q: FloatArray | None) -> None:
+        self.chunk, self.pi, self._q = chunk, pi, q
+        self.r = chunk.rewards
+        self.pi_a = chosen(pi, chunk.arms)
+        self.w: FloatArray = self.pi_a / chunk.propensities  # w_i = pi_e(a_i|x_i)/pi_0(a_i|x_i)
+
+    @property
+    def q(self) -> FloatArray:
+        if self._q is None:
+            raise ValueError("this estimator needs a reward model")
+        return self._q
+
+    @cached_property
+    def q_a(self) -> FloatArray:
+        return chosen(self.q, self.chunk.arms)
+
+    @cached_property
+    def dm(self) -> FloatArray:
+        """``sum_a pi_e(a|x_i) q_hat(x_i, a)``."""
+        dm: FloatArray = np.einsum("nk,nk->n", self.pi, self.q)
+        return dm
+
+    @cached_property
+    def residual(self) -> FloatArray:
+        """``e_i = r_i - q_hat(x_i, a_i)``."""
+        return self.r - self.q_a
+
+    @cached_property
+    def wr(self) -> FloatArray:
+        return self.w * self.r
+
+    @cached_property
+    def w_residual(self) -> FloatArray:
+        return self.w * self.residual
+
+
+@dataclass(frozen=True)
+class Shared:
+    """What every estimator of one target and group of events shares: the number of events
+    ``n`` and its importance weights' mean, mean square and maximum, and the variance the
+    reward model's own error adds to DM (NaN without a fitted model)."""
+
+    n: int
+    mean_w: float
+    mean_w2: float
+    max_w: float
+    model_variance: float
+
+
+@dataclass(frozen=True)
+class Fit:
+    """What an estimator makes of its columns' moments.
+
+    Attributes:
+        value: the estimate.
+        variance: the variance of its per-event contributions (``se = sqrt(variance / n)``).
+        replicate: each bootstrap replicate's estimate from the replicate means of its
+            bootstrapped columns, ``(B, c)`` to ``(B,)``.
+        model_se: a standard error to add for the reward model's own error (DM).
+        diagnostics: figures of its own (a tuned estimator's ``lambda``).
+    """
+
+    value: float
+    variance: float
+    replicate: Callable[[FloatArray], FloatArray]
+    model_se: float = 0.0
+    diagnostics: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Estimator:
+    """One estimator. A subclass says which per-event columns it accumulates (the first
+    :meth:`bootstrapped` of them are also bootstrapped), and what it makes of their means and
+    covariance (:meth:`fit`)."""
+
+    name: ClassVar[str]
+    #: Whether it needs a reward model ``q_hat``.
+    uses_model: ClassVar[bool] = False
+    #: Whether its interval adds the variance of the reward model's own error (DM's).
+    model_variance: ClassVar[bool] = False
+    #: Whether it weights logged rewards (its effective sample size is then Kong's).
+    weighted: ClassVar[bool] = True
+    #: Whether :meth:`fit` needs the covariances between its columns, not only their variances.
+    covariances: ClassVar[bool] = False
+    #: What it makes of the target's choices that no log can support (a warning's clause).
+    unsupported: ClassVar[str]
+
+    @property
+    def spec(self) -> str:
+        """The estimator as a spec :func:`parse_estimator` reads back (its key in reports)."""
+        return self.name
+
+    def n_columns(self) -> int:
+        return 1
+
+    def bootstrapped(self) -> int:
+        return self.n_columns()
+
+    def columns(self, t: Terms) -> list[FloatArray]:
+        raise NotImplementedError
+
+    def fit(self, mean: FloatArray, covariance: FloatArray, shared: Shared) -> Fit:
+        """By default, the mean of its one column."""
+        return Fit(float(mean[0]), float(covariance[0, 0]), lambda means: means[:, 0])
+
+    def warnings(self, fit: Fit, shared: Shared) -> list[str]:
+        return []
+
+
+@dataclass(frozen=True)
+class IPS(Estimator):
+    name = "ips"
+    unsupported = "IPS counts those choices as earning nothing"
+
+    def columns(self, t: Terms) -> list[FloatArray]:
+        return [t.wr]
+
+
+@dataclass(frozen=True)
+class SNIPS(Estimator):
+    name = "snips"
+    covariances = True
+    unsupported = "SNIPS leaves those choices out"
+
+    def n_columns(self) -> int:
+        return 2
+
+    def columns(self, t: Terms) -> list[FloatArray]:
+        return [t.w, t.wr]
+
+    def fit(self, mean: FloatArray, covariance: FloatArray, shared: Shared) -> Fit:
+        # V = mean(w r) / mean(w); its contributions by the delta method: w (r - V) / mean(w)
+        return _ratio(mean, covariance, ratio=1, denominator=0)
+
+
+@dataclass(frozen=True)
+class DM(Estimator):
+    name = "dm"
+    uses_model = True
+    model_variance = True
+    weighted = False
+    unsupported = "DM extrapolates its reward model to them"
+
+    def columns(self, t: Terms) -> list[FloatArray]:
+        return [t.dm]
+
+    def fit(self, mean: FloatArray, covariance: FloatArray, shared: Shared) -> Fit:
+        model_se = math.sqrt(shared.model_variance) if shared.model_variance >= 0 else 0.0
+        extra = {"reward_model_se": model_se} if math.isfinite(shared.model_variance) else {}
+        return Fit(
+            float(mean[0]),
+            float(covariance[0, 0]),
+            lambda means: means[:, 0],
+            model_se=model_se if math.isfinite(model_se) else 0.0,
+            diagnostics=extra,
+        )
+
+
+@dataclass(frozen=True)
+class DR(Estimator):
+    name = "dr"
+    uses_model = True
+    unsupported = "DR has only its reward model's guess for them"
+
+    def columns(self, t: Terms) -> list[FloatArray]:
+        return [t.dm + t.w_residual]
+
+
+@dataclass(frozen=True)
+class SNDR(Estimator):
+    name = "sndr"
+    uses_model = True
+    covariances = True
+    unsupported = "SNDR has only its reward model's guess for them"
+
+    def n_columns(self) -> int:
+        return 3
+
+    def columns(self, t: Terms) -> list[FloatArray]:
+        return [t.dm, t.w_residual, t.w]
+
+    def fit(self, mean: FloatArray, covariance: FloatArray, shared: Shared) -> Fit:
+        # V = mean(dm) + mean(w e) / mean(w), by the delta method
+        return _ratio(mean, covariance, ratio=1, denominator=2, plain=0)
+
+
+def _ratio(
+    mean: FloatArray,
+    covariance: FloatArray,
+    *,
+    ratio: int,
+    denominator: int,
+    plain: int | None = None,
+) -> Fit:
+    """``mean[plain] + mean[ratio] / mean[denominator]`` (without ``plain`` if ``None``), the
+    delta-method variance of its contributions and its replicates: SNIPS and SNDR."""
+    m = float(mean[denominator])
+    if not m > 0.0:
+        nan = math.nan
+        return Fit(nan, nan, lambda means: np.full(len(means), nan))
+    base = 0.0 if plain is None else float(mean[plain])
+    part = float(mean[ratio]) / m
+    gradient = np.zeros(len(mean))
+    if plain is not None:
+        gradient[plain] = 1.0
+    gradient[ratio] = 1.0 / m
+    gradient[denominator] = -part / m
+    variance = float(gradient @ covariance @ gradient)
+
+    def replicate(means: FloatArray) -> FloatArray:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            values: FloatArray = means[:, ratio] / means[:, denominator]
+        return values if plain is None else values + means[:, plain]
+
+    return Fit(base + part, variance, replicate)
+
+
+@dataclass(frozen=True)
+class TunedEstimator(Estimator):
+    """An estimator whose weights ``w_hat(w, lambda)`` are modified by a tuning parameter:
+    ``base_i + w_hat_i target_i``, with ``lambda`` fixed or chosen from the data.
+
+    Attributes:
+        lambda_: the tuning parameter, or ``None`` to choose it among ``lambdas``.
+        lambdas: the candidates of a data-driven choice.
+        tuning: ``"slope"`` or ``"mse"`` (see the module docstring).
+        delta: the confidence level ``1 - delta`` of SLOPE's intervals and of the MSE's bias
+            bound (OBP's default, 0.1).
+    """
+
+    lambda_: float | None = None
+    lambdas: tuple[float, ...] = CLIP_LAMBDAS
+    tuning: Tuning = "slope"
+    delta: float = 0.1
+    #: A sentence's verb and what the modification does, for the warning.
+    verb: ClassVar[str]
+    consequence: ClassVar[str]
+
+    def __post_init__(self) -> None:
+        if self.tuning not in ("slope", "mse"):
+            raise ValueError(f"{self.name}: tuning must be 'slope' or 'mse', got {self.tuning!r}")
+        if not 0.0 < self.delta < 1.0:
+            raise ValueError(f"{self.name}: delta must be in (0, 1), got {self.delta}")
+        for value in self.candidates:
+            if not value >= 0.0:  # also NaN
+                raise ValueError(
+                    f"{self.name}: lambda must be a non-negative number or 'auto', got {value}"
+                )
+        if not self.candidates:
+            raise ValueError(f"{self.name}: no candidate lambdas")
+
+    @property
+    def candidates(self) -> tuple[float, ...]:
+        return self.lambdas if self.lambda_ is None else (float(self.lambda_),)
+
+    @property
+    def spec(self) -> str:
+        defaults = {f.name: f.default for f in fields(type(self))}
+        params = []
+        if self.lambda_ is not None:
+            params.append(f"lambda={_number(self.lambda_)}")
+        elif self.lambdas != defaults["lambdas"]:
+            params.append("lambdas=" + "/".join(_number(value) for value in self.lambdas))
+        if self.lambda_ is None and self.tuning != "slope":
+            params.append(f"tuning={self.tuning}")
+        if self.lambda_ is None and self.delta != defaults["delta"]:
+            params.append(f"delta={_number(self.delta)}")
+        return self.name + (":" + ",".join(params) if params else "")
+
+    def base(self, t: Terms) -> FloatArray | float:
+        raise NotImplementedError
+
+    def target(self, t: Terms) -> FloatArray:
+        raise NotImplementedError
+
+    def modified(self, w: FloatArray, lam: float) -> FloatArray:
+        """``w_hat``, the weights as ``lambda`` modifies them."""
+        raise NotImplementedError
+
+    @property
+    def tuned(self) -> bool:
+        return len(self.candidates) > 1
+
+    def n_columns(self) -> int:
+        L = len(self.candidates)
+        return L * (3 if self.tuned and self.tuning == "mse" else 2)
+
+    def bootstrapped(self) -> int:
+        return len(self.candidates)
+
+    def columns(self, t: Terms) -> list[FloatArray]:
+        """Each candidate's contributions; for ``"mse"`` each one's bias terms
+        ``(w - w_hat) target``; then whether each modified an event's weight."""
+        base, target = self.base(t), self.target(t)
+        values, bias, changed = [], [], []
+        for lam in self.candidates:
+            w_hat = self.modified(t.w, lam)
+            values.append(base + w_hat * target)
+            if self.tuned and self.tuning == "mse":
+                bias.append((t.w - w_hat) * target)
+            changed.append((w_hat != t.w).astype(np.float64))
+        return values + bias + changed
+
+    def fit(self, mean: FloatArray, covariance: FloatArray, shared: Shared) -> Fit:
+        L = len(self.candidates)
+        variances = np.diag(covariance)[:L]
+        if not self.tuned:
+            best = 0
+        elif self.tuning == "slope":
+            best = slope(mean[:L], variances, shared.n, self.delta)
+        else:
+            bias = mean[L : 2 * L]
+            best = least_mse(variances, bias, shared, self.delta)
+        return Fit(
+            float(mean[best]),
+            float(variances[best]),
+            lambda means: means[:, best],
+            diagnostics={
+                "lambda": self.candidates[best],
+                "modified_share": float(mean[self.n_columns() - L + best]),
+            },
+        )
+
+    def warnings(self, fit: Fit, shared: Shared) -> list[str]:
+        share = fit.diagnostics.get("modified_share", 0.0)
+        if not share > MODIFIED_SHARE:
+            return []
+        return [
+            f"lambda = {_number(fit.diagnostics['lambda'])} {self.verb} the weights of "
+            f"{100 * share:.3g}% of the events: {self.consequence}."
+        ]
+
+
+@dataclass(frozen=True)
+class ClippedIPS(TunedEstimator):
+    name = "clipped_ips"
+    unsupported = "clipped IPS counts those choices as earning nothing"
+    verb = "clips"
+    consequence = (
+        "a clipped weight counts less of its reward, which biases the estimate toward 0 "
+        "(Strehl et al. 2010)"
+    )
+
+    def base(self, t: Terms) -> float:
+        return 0.0
+
+    def target(self, t: Terms) -> FloatArray:
+        return t.r
+
+    def modified(self, w: FloatArray, lam: float) -> FloatArray:
+        return np.minimum(w, lam)
+
+
+@dataclass(frozen=True)
+class SwitchDR(TunedEstimator):
+    name = "switch_dr"
+    uses_model = True
+    lambdas: tuple[float, ...] = SWITCH_LAMBDAS
+    unsupported = "Switch-DR has only its reward model's guess for them"
+    verb = "switches off the correction of DR for"
+    consequence = "those events count on the reward model alone, and carry its error"
+
+    def base(self, t: Terms) -> FloatArray:
+        return t.dm
+
+    def target(self, t: Terms) -> FloatArray:
+        return t.residual
+
+    def modified(self, w: FloatArray, lam: float) -> FloatArray:
+        return np.where(w <= lam, w, 0.0)
+
+
+@dataclass(frozen=True)
+class DRos(TunedEstimator):
+    name = "dr_os"
+    uses_model = True
+    lambdas: tuple[float, ...] = SHRINKAGE_LAMBDAS
+    unsupported = "DRos has only its reward model's guess for them"
+    verb = "shrinks"
+    consequence = "shrinking pulls the estimate toward DM's (Su et al. 2020)"
+
+    def base(self, t: Terms) -> FloatArray:
+        return t.dm
+
+    def target(self, t: Terms) -> FloatArray:
+        return t.residual
+
+    def modified(self, w: FloatArray, lam: float) -> FloatArray:
+        if lam == math.inf:
+            return w
+        if lam == 0.0:
+            return np.zeros_like(w)
+        shrunk: FloatArray = lam * w / (w * w + lam)
+        return shrunk
+
+
+# -- data-driven choices of lambda -------------------------------------------------------------
+
+
+def slope(values: FloatArray, variances: FloatArray, n: int, delta: float) -> int:
+    """The index SLOPE++ picks among estimates ``values`` with per-event variances
+    ``variances`` (OBP's ``_tune_hyperparam_with_slope``): sorted by the half-width ``cnf`` of a
+    one-sided Student-t bound at ``1 - delta``, widest first, each kept while its estimate is
+    within ``cnf_i + C cnf_j`` of every one kept before; the last one kept."""
+    # OBP's sqrt(var(x) / (n - 1)) with NumPy's var (ddof 0) is sqrt(variance / n) here
+    cnf = np.sqrt(variances / n) * student_t_quantile(1.0 - delta, n - 1)
+    order = np.argsort(cnf)[::-1]
+    kept: list[int] = []
+    for i in order:
+        if kept and not np.all(np.abs(values[kept] - values[i]) <= cnf[i] + SLOPE_C * cnf[kept]):
+            return kept[-1]
+        kept.append(int(i))
+    return kept[-1]
+
+
+def least_mse(variances: FloatArray, bias: FloatArray, shared: Shared, delta: float) -> int:
+    """The index of least estimated MSE: the estimate's variance plus the square of Su et al.
+    (2020)'s high-probability bound on its bias (OBP's ``_estimate_mse_score`` with
+    ``use_bias_upper_bound=True``); ``bias`` the means of ``(w - w_hat) target``."""
+    n, log_term = shared.n, math.log(2.0 / delta)
+    bound = (
+        np.abs(bias)
+        + math.sqrt(2.0 * shared.mean_w2 * log_term / n)
+        + 2.0 * shared.max_w * log_term / (3.0 * n)
+    )
+    # OBP's var(x) / n with NumPy's var (ddof 0)
+    scores = variances * (n - 1) / n / n + bound**2
+    return int(np.argmin(scores))
+
+
+def student_t_quantile(p: float, dof: int) -> float:
+    """The ``p`` quantile of Student's t with ``dof`` degrees of freedom, by the Cornish-Fisher
+    expansion around the normal quantile (Abramowitz and Stegun 26.7.5; within 1e-4 from 5
+    degrees of freedom on, exact in the limit).
+
+    >>> round(student_t_quantile(0.9, 9), 3), round(student_t_quantile(0.9, 10**9), 4)
+    (1.383, 1.2816)
+    """
+    z = NormalDist().inv_cdf(p)
+    v = float(max(dof, 1))
+    g1 = (z**3 + z) / 4
+    g2 = (5 * z**5 + 16 * z**3 + 3 * z) / 96
+    g3 = (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / 384
+    g4 = (79 * z**9 + 776 * z**7 + 1482 * z**5 - 1920 * z**3 - 945 * z) / 92160
+    return z + g1 / v + g2 / v**2 + g3 / v**3 + g4 / v**4
+
+
+# -- names and specs ---------------------------------------------------------------------------
+
+ESTIMATORS: dict[str, type[Estimator]] = {
+    cls.name: cls for cls in (IPS, SNIPS, DM, DR, ClippedIPS, SNDR, SwitchDR, DRos)
+}
+#: The estimators :func:`~sdm_core.ope.bandit.estimate_bandit` runs when none are named.
 BANDIT_ESTIMATORS = ("ips", "snips", "dm", "dr")
 
-#: How far a row of target probabilities may sum from 1.
-SUM_TOLERANCE = 1e-6
-#: Flag an effective sample size below this many events (or below
-#: :data:`~sdm_core.ope.uncertainty.ESS_SHARE` of them).
-ESS_MIN = 30.0
-#: The mean weight is flagged outside this range when it is also 3 standard errors from 1.
-MEAN_WEIGHT_RANGE = (0.8, 1.2)
 
-#: Events processed at once in the final pass: their (n, K) probabilities fit in L2 cache.
-BLOCK = 16384
+def parse_estimator(spec: str | Estimator) -> Estimator:
+    """An estimator from its spec ``name[:key=value,...]``: ``ips``, ``switch_dr:lambda=100``,
+    ``clipped_ips:lambda=auto,tuning=mse,delta=0.05`` (``lambda``: a number, ``inf`` or
+    ``auto``; ``lambdas``: candidates joined by ``/``). A ValueError names what is wrong."""
+    if isinstance(spec, Estimator):
+        return spec
+    name, _, rest = spec.strip().partition(":")
+    name = name.strip()
+    cls = ESTIMATORS.get(name)
+    if cls is None:
+        raise ValueError(f"unknown estimator(s) {[name]}; expected some of {list(ESTIMATORS)}")
+    params: dict[str, Any] = {}
+    for item in (part for part in rest.split(",") if part.strip()):
+        key, equals, value = (part.strip() for part in item.partition("="))
+        if not equals or not value:
+            raise ValueError(f"estimator {spec!r}: {item.strip()!r} is not key=value")
+        if not issubclass(cls, TunedEstimator):
+            raise ValueError(f"estimator {name!r} has no parameters, got {key!r}")
+        params |= _tuning_param(name, key, value)
+    try:
+        return cls(**params)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"estimator {spec!r}: {error}") from None
 
-# Columns of the per-event contributions: w, w r, and for DM/DR their contributions.
-_W, _WR, _DM, _DR = range(4)
-_WEIGHTED = ("ips", "snips", "dr")
+
+def _tuning_param(name: str, key: str, value: str) -> dict[str, Any]:
+    if key == "lambda":
+        return {"lambda_": None if value.lower() == "auto" else _parse_number(name, key, value)}
+    if key == "lambdas":
+        return {"lambdas": tuple(_parse_number(name, key, v) for v in value.split("/"))}
+    if key == "tuning":
+        return {"tuning": value}
+    if key == "delta":
+        return {"delta": _parse_number(name, key, value)}
+    raise ValueError(
+        f"estimator {name!r} has no parameter {key!r}; its parameters: lambda, lambdas, tuning, "
+        "delta"
+    )
 
 
-def estimate_bandit(
-    source: LogSource,
-    target: TargetProbabilities,
-    estimators: Sequence[str] = BANDIT_ESTIMATORS,
-    *,
-    reward_model: Literal["ridge", "logistic"] = "ridge",
-    folds: int = 2,
-    ridge: float = 1.0,
-    bootstrap: int = 200,
-    seed: int = 0,
-    progress: Callable[[int], None] | None = None,
-) -> dict[str, Estimate]:
-    """Estimate the value of the ``target`` policy on a bandit log with each of ``estimators``.
-
-    Parameters:
-        source: each call returns a fresh pass over the log's chunks (e.g.
-            ``lambda: read_parquet(path)``); read once for IPS/SNIPS, and before that once to fit
-            the reward model for DM/DR (once per Newton iteration for ``"logistic"``).
-        target: the target's probabilities ``(n, K)`` for a chunk; called exactly once per chunk,
-            in log order, in the final pass only, so it may be a policy that learns as it goes.
-        estimators: names from :data:`BANDIT_ESTIMATORS`.
-        reward_model: ``"ridge"`` or ``"logistic"`` (rewards in [0, 1]), for DM and DR.
-        folds: cross-fitting folds of the reward model (at least 2).
-        ridge: the reward model's L2 penalty.
-        bootstrap: Poisson bootstrap replicates; 0 skips the bootstrap interval.
-        seed: seed of the bootstrap weights; the same seed gives the same interval however the
-            log is cut into chunks.
-        progress: called with the number of events of each chunk read, in every pass: ``n``
-            times 1 pass for IPS/SNIPS, 2 with the ridge model, at most
-            ``1 + LOGISTIC_ITERATIONS`` with the logistic one.
-
-    Returns:
-        An :class:`~sdm_core.ope.estimate.Estimate` per estimator, in the order asked, with
-        diagnostics ``n``, ``matched`` (events with ``pi_e(a_i|x_i) > 0``), ``min_propensity``,
-        ``max_weight``, ``mean_weight``, ``unsupported_mass`` (the share of the target's
-        probability on arms the logger could not choose), ``skipped`` (events without a
-        reward); for DM and DR ``reward_model_rmse`` (held out, by cross-fitting); for DM
-        ``reward_model_se``, the standard error its interval adds for the model's own error.
-
-    Raises ValueError for an unknown estimator or reward model, bad parameters, target
-    probabilities of the wrong shape, negative or not summing to 1, and logs whose arms or
-    propensities are out of range.
-    """
-    names = check_estimators(estimators, BANDIT_ESTIMATORS)
-    if reward_model not in REWARD_MODELS:
+def _parse_number(name: str, key: str, value: str) -> float:
+    try:
+        return float(value)
+    except ValueError:
         raise ValueError(
-            f"unknown reward model {reward_model!r}; expected one of {list(REWARD_MODELS)}"
-        )
-    check_folds(folds)
-    if not ridge > 0.0:
-        raise ValueError(f"ridge must be positive, got {ridge}")
-    check_bootstrap(bootstrap)
-    model = None
-    if "dm" in names or "dr" in names:
-        model = fit_reward_model(source, reward_model, folds=folds, ridge=ridge, progress=progress)
-    final = _FinalPass(names, model, bootstrap, seed)
-    for chunk in source():
-        final.add(chunk, target(chunk))
-        if progress is not None:
-            progress(len(chunk))
-    return final.estimates()
+            f"estimator {name!r}: {key} must be a number{' or auto' if key == 'lambda' else ''}"
+            f", got {value!r}"
+        ) from None
 
 
-def check_target(probabilities: FloatArray, chunk: LoggedEvents) -> FloatArray:
-    """``probabilities`` as a float array if it is a valid ``(n, K)`` target for ``chunk``:
-    non-negative, finite, each row summing to 1; a ValueError naming the event otherwise."""
-    pi = _check_shape(np.asarray(probabilities, dtype=np.float64), chunk)
-    check_distributions(pi, lambda i: f"event {str(chunk.event_ids[i])!r}")
-    return pi
+def _number(value: float) -> str:
+    return "inf" if value == math.inf else f"{value:g}"
 
 
-def check_distributions(pi: FloatArray, row: Callable[[int], str]) -> None:
-    """A ValueError unless every row of ``pi`` is a probability distribution (non-negative,
-    summing to 1 within :data:`SUM_TOLERANCE`); ``row(i)`` names row ``i`` in the message."""
-    if not pi.size:
-        return
-    if not pi.min() >= 0.0:  # also catches NaN
-        i = int(np.flatnonzero(~(pi >= 0.0).all(axis=1))[0])
-        raise ValueError(
-            f"target probabilities must be non-negative numbers; for {row(i)} they are "
-            f"{pi[i].tolist()}"
-        )
-    sums = thin_matmul(pi, np.ones((pi.shape[1], 1)))[:, 0]
-    if not (sums.min() >= 1.0 - SUM_TOLERANCE and sums.max() <= 1.0 + SUM_TOLERANCE):
-        i = int(np.flatnonzero(~(np.abs(sums - 1.0) <= SUM_TOLERANCE))[0])
-        raise ValueError(
-            f"target probabilities must sum to 1 over the arms; for {row(i)} they sum to "
-            f"{sums[i]:.6g}"
-        )
-
-
-def check_estimators(estimators: Sequence[str], known: Sequence[str]) -> tuple[str, ...]:
-    """The names asked for, each once, in order; a ValueError for none or one not ``known``."""
-    names = (estimators,) if isinstance(estimators, str) else tuple(estimators)
-    unknown = [name for name in names if name not in known]
-    if unknown:
-        raise ValueError(f"unknown estimator(s) {unknown}; expected some of {list(known)}")
-    if not names:
-        raise ValueError(f"no estimators asked for; expected some of {list(known)}")
-    return tuple(dict.fromkeys(names))
-
-
-class _FinalPass:
-    """Everything the estimates need, accumulated chunk by chunk in the final pass."""
-
-    def __init__(
-        self, names: tuple[str, ...], model: RewardModel | None, replicates: int, seed: int
-    ) -> None:
-        self.names, self.model, self.seed = names, model, seed
-        columns = 2 if model is None else 4
-        self.moments = StreamingMoments(columns)
-        self.bootstrap = PoissonBootstrap(replicates, columns, seed) if replicates else None
-        self.uncertainty = ModelUncertainty(model) if model is not None and "dm" in names else None
-        self.n_arms: int | None = None
-        self.matched = 0
-        self.skipped = 0
-        self.min_propensity = math.inf
-        self.max_weight = 0.0
-        self.unsupported = 0.0
-        self.squared_error = 0.0
-
-    def add(self, chunk: LoggedEvents, pi: FloatArray) -> None:
-        """Add a chunk and the target's probabilities for it, checked and processed in blocks
-        of :data:`BLOCK` events, whose columns stay in cache between the steps."""
-        self.skipped += chunk.skipped
-        pi = _check_shape(np.asarray(pi, dtype=np.float64), chunk)
-        for start in range(0, len(chunk), BLOCK):
-            block = _rows(chunk, start, start + BLOCK)
-            self._add_block(block, check_target(pi[start : start + BLOCK], block))
-
-    def _add_block(self, chunk: LoggedEvents, pi: FloatArray) -> None:
-        _check_log(chunk, self.n_arms)
-        self.n_arms = chunk.n_arms
-        a, p, r = chunk.arms, chunk.propensities, chunk.rewards
-        pi_a = _chosen(pi, a)
-        w = pi_a / p  # the importance weight w_i = pi_e(a_i|x_i) / pi_0(a_i|x_i)
-        self.matched += int(np.count_nonzero(pi_a))
-        self.min_propensity = min(self.min_propensity, float(p.min()))
-        self.max_weight = max(self.max_weight, float(w.max()))
-        self.unsupported += _unsupported_mass(chunk, pi)
-        if self.model is None:
-            columns = [w, w * r]
+def split_estimators(text: str) -> list[str]:
+    """A comma-separated list of estimator specs, as one option takes them: an item with
+    ``=`` but no ``:`` is one more parameter of the spec before it."""
+    specs: list[str] = []
+    for item in (part.strip() for part in text.split(",")):
+        if not item:
+            continue
+        if "=" in item and ":" not in item and specs:
+            specs[-1] += "," + item
         else:
-            fold = assign_folds(chunk.event_ids, self.model.folds)
-            q = self.model.predict(chunk, fold)
-            residual = r - _chosen(q, a)
-            dm = np.einsum("nk,nk->n", pi, q)  # sum_a pi_e(a|x_i) q_hat(x_i, a)
-            columns = [w, w * r, dm, dm + w * residual]
-            self.squared_error += float(np.einsum("i,i->", residual, residual))
-            if self.uncertainty is not None:
-                self.uncertainty.add(chunk, fold, pi, q)
-        if self.bootstrap is not None:  # each event's weights keyed by its position in the log
-            keys = np.arange(self.moments.n, self.moments.n + len(chunk), dtype=np.uint64)
-            self.bootstrap.add(np.column_stack(columns), keys)
-        self.moments.add(columns)
-
-    def estimates(self) -> dict[str, Estimate]:
-        moments = self.moments
-        n = moments.n
-        mean, covariance = moments.mean, moments.covariance()
-        mean_w = float(mean[_W]) if n else math.nan
-        sum_w, sum_w2 = n * mean_w, float(moments.M2[_W, _W]) + n * mean_w**2
-        ess = effective_sample_size(sum_w, sum_w2)  # 0 for an empty log (NaN sums)
-        diagnostics = {
-            "n": float(n),
-            "matched": float(self.matched),
-            "min_propensity": self.min_propensity if n else math.nan,
-            "max_weight": self.max_weight if n else math.nan,
-            "mean_weight": mean_w,
-            "unsupported_mass": self.unsupported / n if n else math.nan,
-            "skipped": float(self.skipped),
-        }
-        results = {}
-        for name in self.names:
-            value, variance = self._value_and_variance(name, mean, covariance)
-            se = standard_error(variance, n)
-            extra: dict[str, float] = {}
-            model_se = 0.0
-            if name in ("dm", "dr"):
-                extra["reward_model_rmse"] = math.sqrt(self.squared_error / n) if n else math.nan
-            if name == "dm" and self.uncertainty is not None:
-                model_se = math.sqrt(self.uncertainty.variance()) if n else math.nan
-                extra["reward_model_se"] = model_se
-                se = math.hypot(se, model_se)  # the events' and the model's errors, independent
-            results[name] = Estimate(
-                estimator=name,
-                value=value,
-                normal_ci=normal_interval(value, se),
-                bootstrap_ci=self._bootstrap_interval(name, model_se),
-                n=n,
-                effective_sample_size=ess if name in _WEIGHTED else float(n),
-                diagnostics={**diagnostics, **extra},
-                warnings=self._warnings(name, n, ess, mean_w, covariance),
-            )
-        return results
-
-    def _value_and_variance(
-        self, name: str, mean: FloatArray, covariance: FloatArray
-    ) -> tuple[float, float]:
-        """The estimate and the variance of its per-event contributions."""
-        if not self.moments.n:
-            return math.nan, math.nan
-        if name == "ips":
-            return float(mean[_WR]), float(covariance[_WR, _WR])
-        if name == "dm":
-            return float(mean[_DM]), float(covariance[_DM, _DM])
-        if name == "dr":
-            return float(mean[_DR]), float(covariance[_DR, _DR])
-        mean_w = float(mean[_W])  # snips, by the delta method
-        if not mean_w > 0.0:
-            return math.nan, math.nan
-        V = float(mean[_WR]) / mean_w
-        C = covariance  # contributions w_i (r_i - V) / mean(w)
-        variance = (C[_WR, _WR] - 2.0 * V * C[_WR, _W] + V * V * C[_W, _W]) / mean_w**2
-        return V, float(variance)
-
-    def _bootstrap_interval(self, name: str, model_se: float) -> tuple[float, float] | None:
-        """The percentile interval of the replicates; ``model_se`` (DM) adds a normal draw."""
-        if self.bootstrap is None:
-            return None
-        means = self.bootstrap.means()
-        replicates = means[:, {"ips": _WR, "snips": _WR, "dm": _DM, "dr": _DR}[name]]
-        if name == "snips":
-            with np.errstate(invalid="ignore", divide="ignore"):
-                replicates = replicates / means[:, _W]
-        if model_se > 0.0:
-            noise = np.random.default_rng([self.seed, 1, 0]).standard_normal(len(replicates))
-            replicates = replicates + model_se * noise
-        return percentile_interval(replicates)
-
-    def _warnings(
-        self, name: str, n: int, ess: float, mean_w: float, covariance: FloatArray
-    ) -> tuple[str, ...]:
-        if not n:
-            return ("The log has no events: there is nothing to estimate from.",)
-        found = []
-        share = self.unsupported / n
-        if share > 1e-9:
-            consequence = {
-                "ips": "IPS counts those choices as earning nothing",
-                "snips": "SNIPS leaves those choices out",
-                "dm": "DM extrapolates its reward model to them",
-                "dr": "DR has only its reward model's guess for them",
-            }[name]
-            found.append(
-                f"The target puts {100 * share:.3g}% of its probability on arms the logging "
-                "policy could not choose (probability 0 or not eligible), so no log can support "
-                f"those choices: {consequence} and the estimate is biased."
-            )
-        if name in _WEIGHTED:
-            low_ess = ess_warning(ess, n, "events", ESS_MIN)
-            if low_ess is not None:
-                found.append(low_ess)
-            se_w = standard_error(covariance[_W, _W], n)
-            low, high = MEAN_WEIGHT_RANGE
-            if not low <= mean_w <= high and abs(mean_w - 1.0) > 3.0 * se_w:
-                found.append(
-                    f"The mean importance weight is {mean_w:.3g}, far from 1 (what it averages to "
-                    "when the logged propensities are right and the target is supported): check "
-                    "the propensities and the target's support."
-                )
-        return tuple(found)
+            specs.append(item)
+    return specs
 
 
-def _check_shape(pi: FloatArray, chunk: LoggedEvents) -> FloatArray:
-    n, K = len(chunk), chunk.n_arms
-    if pi.shape != (n, K):
-        raise ValueError(
-            f"target probabilities must have shape (events, arms) = ({n}, {K}) for this chunk, "
-            f"got {pi.shape}"
-        )
-    return pi
+def parse_estimators(specs: Sequence[str | Estimator]) -> tuple[Estimator, ...]:
+    """The estimators asked for, each once (by spec), in order; a ValueError for none, for an
+    unknown one (naming every unknown) or a bad parameter."""
+    items = [specs] if isinstance(specs, str) else list(specs)
+    unknown = [
+        s
+        for s in items
+        if isinstance(s, str) and s.strip().partition(":")[0].strip() not in ESTIMATORS
+    ]
+    if unknown:
+        raise ValueError(f"unknown estimator(s) {unknown}; expected some of {list(ESTIMATORS)}")
+    if not items:
+        raise ValueError(f"no estimators asked for; expected some of {list(ESTIMATORS)}")
+    parsed = [parse_estimator(item) for item in items]
+    return tuple({estimator.spec: estimator for estimator in parsed}.values())
 
 
-def _rows(chunk: LoggedEvents, start: int, stop: int) -> LoggedEvents:
-    """The events ``start:stop`` of ``chunk``, as views of its columns."""
-    if start == 0 and stop >= len(chunk):
-        return chunk
-    columns: dict[str, Any] = {}
-    for f in dataclasses.fields(chunk):
-        value = getattr(chunk, f.name)
-        columns[f.name] = value[start:stop] if isinstance(value, np.ndarray) else value
-    columns["skipped"] = 0  # counted once, for the whole chunk
-    return LoggedEvents(**columns)
-
-
-def _chosen(values: FloatArray, arms: np.ndarray) -> FloatArray:
+def chosen(values: FloatArray, arms: IntArray) -> FloatArray:
     """``values[i, arms[i]]`` of every row: one flat ``take`` when ``values`` is contiguous."""
     n, K = values.shape
     if values.flags.c_contiguous:
-        chosen: FloatArray = np.take(values.reshape(-1), np.arange(0, n * K, K) + arms)
-        return chosen
+        picked: FloatArray = np.take(values.reshape(-1), np.arange(0, n * K, K) + arms)
+        return picked
     fancy: FloatArray = values[np.arange(n), arms]
     return fancy
-
-
-def _check_log(chunk: LoggedEvents, n_arms: int | None) -> None:
-    K = chunk.n_arms
-    if n_arms is not None and n_arms != K:
-        raise ValueError(f"the log's chunks have different numbers of arms ({n_arms}, {K})")
-    a, p = chunk.arms, chunk.propensities
-    if not (a.min() >= 0 and a.max() < K):
-        raise ValueError(f"logged arms must be indices in [0, {K}), got [{a.min()}, {a.max()}]")
-    if not (p.min() > 0.0 and p.max() <= 1.0 + SUM_TOLERANCE):
-        raise ValueError(
-            f"logged propensities must lie in (0, 1], got [{p.min():g}, {p.max():g}]; an event "
-            "with propensity 0 could not have been logged"
-        )
-
-
-def _unsupported_mass(chunk: LoggedEvents, pi: FloatArray) -> float:
-    """The target's total probability, over the chunk's events, on arms the logger could not
-    choose: probability 0 where the full logging distribution is known, or not eligible."""
-    logged = chunk.probabilities
-    unsupported = None if logged is None or logged.min() > 0.0 else logged <= 0.0
-    if not chunk.eligible.all():
-        unsupported = ~chunk.eligible if unsupported is None else unsupported | ~chunk.eligible
-    if unsupported is None or not unsupported.any():
-        return 0.0
-    return float(pi[unsupported].sum())

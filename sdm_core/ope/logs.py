@@ -10,24 +10,28 @@ that the service exports (``GET /v1/policies/{name}/events``), one object per li
 - ``arm`` is the chosen arm's name and ``propensity`` the probability it was drawn with;
   ``probabilities`` the whole logging distribution (optional: some logs know only the
   propensity). The arms, in order, are those of ``probabilities`` or are given by the caller.
-- ``context`` is a vector, one vector per arm, or a flat dict of named features, hashed into
-  ``context_dim`` coordinates exactly as the service does (:mod:`sdm_core.features`); absent for
-  context-free logs. ``excluded_arms`` lists the arms that were not eligible.
+- ``timestamp``: seconds since the epoch (or an ISO 8601 string); optional.
+- ``context`` is a vector, one vector per arm (action features: the row ``x_{t,a}`` of each
+  arm), or a flat dict of named features, hashed into ``context_dim`` coordinates exactly as
+  the service does (:mod:`sdm_core.features`, imported only then); absent for context-free
+  logs. ``excluded_arms`` lists the arms that were not eligible.
+- ``slot`` (or the service's ``slot_id``): the position or slot the decision filled, for logs
+  of pages with several (a string or an integer); each slot's decision is an event of its own.
 - ``reward`` is the learned reward; events still ``pending`` or cut off by a ``reset`` have none
   and are skipped (and counted).
 - Sessions (sequential logs) also have ``session_id``, ``state`` and ``step`` (from 0), and with
   their reward ``next_state`` or ``"done": true``.
-- Personalizer decisions (the service's ``/personalizer`` routes) have as ``context`` the request
-  itself, ``{"contextFeatures": [...], "actions": [{"id", "features"}, ...]}`` (a multi-slot
-  decision also its ``slot`` and a ``slot_id``): actions change from event to event, so their
-  arms are *positions* in the list (``"0"``, ``"1"``, ... up to :data:`ACTION_POSITIONS`),
-  each with the context row ``x_{t,k}`` of :func:`sdm_core.features.action_contexts`, and
-  positions past the event's actions are not eligible.
+- *Arm columns*: other fields that give a value for every arm, named by the caller (e.g. another
+  system's probabilities, ``"their_policy": {"a": 0.2, "b": 0.8}``, or reward predictions): a
+  mapping by arm name or a list in the arms' order.
+- Personalizer decisions (the service's ``/personalizer`` routes) are read as decisions among
+  positions (:mod:`sdm_core.ope.personalizer_log`).
 
 :func:`read_jsonl` and :func:`read_parquet` yield :class:`LoggedEvents`, a chunk of columns as
 NumPy arrays, ``chunk_size`` events at a time, so memory stays flat however long the log.
-:func:`write_parquet` writes the columnar form that :func:`read_parquet` reads back (arm indices,
-fixed-size lists for contexts and probabilities, the arm names in the file's metadata).
+:func:`write_parquet` writes the columnar form that :func:`read_parquet` reads back in a small
+fraction of the time (every row's numbers as one fixed-size binary value, read without a copy),
+with what the whole log holds (:class:`LogSummary`) in the file's metadata.
 
 >>> import io, json
 >>> lines = [json.dumps({"event_id": f"e{i}", "arm": "ab"[i % 2], "propensity": 0.5,
@@ -41,20 +45,25 @@ fixed-size lists for contexts and probabilities, the arm names in the file's met
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
+from datetime import datetime
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from sdm_core.features import action_contexts, hash_features
+from sdm_core.ope.hashing import U64Array, hash_ids
+from sdm_core.ope.personalizer_log import ACTION_POSITIONS, actions_of, positional, positions
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 StrArray = NDArray[np.str_]
+#: Event ids: strings, as a NumPy string array or, read from Parquet, an object array.
+IdArray = NDArray[Any]
 
 #: Events per chunk unless the caller says otherwise.
 CHUNK_SIZE = 100_000
@@ -62,8 +71,6 @@ CHUNK_SIZE = 100_000
 LEARNED = ("accepted", "defaulted")
 #: ``next_states`` of a step that ended its session.
 DONE = -1
-#: Positions of a Personalizer log unless the caller says otherwise: Personalizer's 50 actions.
-ACTION_POSITIONS = 50
 #: A chunk holds at most this many context coordinates (256 MB), whatever ``chunk_size`` says.
 MAX_CHUNK_FLOATS = 2**25
 
@@ -87,11 +94,17 @@ class LoggedEvents:
         contexts: ``(n, d)`` or ``(n, K, d)``, or ``None`` for context-free logs.
         session_ids, steps, states, next_states: ``(n,)`` for sessions (else ``None``);
             ``next_states`` is :data:`DONE` where the step ended its session.
+        slots: ``(n,)`` each event's slot, an index into ``slot_names`` (``None``: no slots).
+        slot_names: the slots of the log, in the order of their indices.
+        arm_columns: named ``(n, K)`` values logged for every arm (another system's
+            probabilities, reward predictions).
+        event_hashes: ``(n,)`` :func:`~sdm_core.ope.hashing.hash_ids` of the event ids, if
+            known (:meth:`hashes` computes them otherwise).
         skipped: events of this stretch of the log left out because no reward was learned.
     """
 
     arm_names: tuple[str, ...]
-    event_ids: StrArray
+    event_ids: IdArray
     timestamps: FloatArray
     arms: IntArray
     propensities: FloatArray
@@ -103,6 +116,10 @@ class LoggedEvents:
     steps: IntArray | None = None
     states: IntArray | None = None
     next_states: IntArray | None = None
+    slots: IntArray | None = None
+    slot_names: tuple[str, ...] = ()
+    arm_columns: Mapping[str, FloatArray] = field(default_factory=dict)
+    event_hashes: U64Array | None = None
     skipped: int = field(default=0, compare=False)
 
     def __len__(self) -> int:
@@ -116,19 +133,50 @@ class LoggedEvents:
     def is_sequential(self) -> bool:
         return self.session_ids is not None
 
+    def hashes(self) -> U64Array:
+        """The events' id hashes (what cross-fitting folds are drawn from)."""
+        return hash_ids(self.event_ids) if self.event_hashes is None else self.event_hashes
+
+    def describe(self, i: int) -> str:
+        """Event ``i`` as a reader finds it in the log: ``event 'e17'``."""
+        return f"event {str(self.event_ids[i])!r}"
+
+    def take(self, rows: slice | NDArray[Any]) -> LoggedEvents:
+        """The events ``rows`` (a slice: views of the columns; a mask or indices: copies). The
+        chunk's ``skipped`` count stays with the chunk, not its parts."""
+        columns: dict[str, Any] = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                value = value[rows]
+            elif f.name == "arm_columns":
+                value = {name: column[rows] for name, column in value.items()}
+            columns[f.name] = value
+        columns["skipped"] = 0
+        return LoggedEvents(**columns)
+
     def concat(self, other: LoggedEvents) -> LoggedEvents:
         """This chunk followed by ``other`` (same arms and columns)."""
         if other.arm_names != self.arm_names:
             raise LogFormatError(f"arms differ: {self.arm_names} and {other.arm_names}")
         columns: dict[str, Any] = {"arm_names": self.arm_names}
         for f in fields(self):
-            if f.name in ("arm_names", "skipped"):
+            if f.name in ("arm_names", "skipped", "slot_names", "arm_columns", "event_hashes"):
                 continue
             mine, theirs = getattr(self, f.name), getattr(other, f.name)
             if (mine is None) != (theirs is None):
                 raise LogFormatError(f"column {f.name} is in one chunk and not the other")
             columns[f.name] = None if mine is None else np.concatenate([mine, theirs])
-        return LoggedEvents(**columns, skipped=self.skipped + other.skipped)
+        if set(self.arm_columns) != set(other.arm_columns):
+            raise LogFormatError("the chunks have different arm columns")
+        columns["arm_columns"] = {
+            name: np.concatenate([column, other.arm_columns[name]])
+            for name, column in self.arm_columns.items()
+        }
+        longer = max(self.slot_names, other.slot_names, key=len)
+        if longer[: len(self.slot_names)] != self.slot_names:
+            raise LogFormatError(f"slots differ: {self.slot_names} and {other.slot_names}")
+        return LoggedEvents(**columns, slot_names=longer, skipped=self.skipped + other.skipped)
 
 
 def concat(chunks: Iterable[LoggedEvents]) -> LoggedEvents:
@@ -141,6 +189,125 @@ def concat(chunks: Iterable[LoggedEvents]) -> LoggedEvents:
     return result
 
 
+def blocks(chunk: LoggedEvents, size: int) -> Iterator[LoggedEvents]:
+    """``chunk`` in pieces of at most ``size`` events (views), its ``skipped`` count on the
+    first."""
+    if len(chunk) <= size:
+        yield chunk
+        return
+    for start in range(0, len(chunk), size):
+        piece = chunk.take(slice(start, start + size))
+        yield replace(piece, skipped=chunk.skipped) if start == 0 else piece
+
+
+# -- what a whole log holds --------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LogSummary:
+    """What a whole log holds, known without reading it again (Parquet keeps it in its metadata).
+
+    Attributes:
+        arm_names: the arms.
+        context_shape: ``(d,)``, ``(K, d)`` or ``None`` (no contexts).
+        events: decisions with a learned reward; ``skipped``: those without.
+        sequential: whether the events are session steps.
+        n_states: for sessions, one more than the largest state logged (else ``None``).
+        slot_names, slot_counts: each slot and its number of events.
+        arm_columns: the names of the arm columns.
+        first_timestamp, last_timestamp: the range of the timestamps (NaN if none are logged).
+        logged_probabilities: whether the whole logging distribution is logged.
+    """
+
+    arm_names: tuple[str, ...]
+    context_shape: tuple[int, ...] | None
+    events: int
+    skipped: int
+    sequential: bool
+    n_states: int | None
+    slot_names: tuple[str, ...]
+    slot_counts: tuple[int, ...]
+    arm_columns: tuple[str, ...]
+    first_timestamp: float
+    last_timestamp: float
+    logged_probabilities: bool
+
+    def to_json(self) -> str:
+        return json.dumps({f.name: getattr(self, f.name) for f in fields(self)}, allow_nan=True)
+
+    @staticmethod
+    def from_json(text: str | bytes) -> LogSummary:
+        data = json.loads(text)
+        for name in ("arm_names", "slot_names", "slot_counts", "arm_columns"):
+            data[name] = tuple(data[name])
+        if data["context_shape"] is not None:
+            data["context_shape"] = tuple(data["context_shape"])
+        return LogSummary(**data)
+
+
+class Summarizer:
+    """A :class:`LogSummary` accumulated chunk by chunk."""
+
+    def __init__(self) -> None:
+        self.first: LoggedEvents | None = None
+        self.events = self.skipped = 0
+        self.largest_state = -1
+        self.slot_counts: dict[int, int] = {}
+        self.slot_names: tuple[str, ...] = ()
+        self.first_timestamp, self.last_timestamp = math.inf, -math.inf
+
+    def add(self, chunk: LoggedEvents) -> None:
+        if self.first is None:
+            self.first = chunk
+        self.events += len(chunk)
+        self.skipped += chunk.skipped
+        if not len(chunk):
+            return
+        if chunk.states is not None and chunk.next_states is not None:
+            self.largest_state = max(
+                self.largest_state, int(chunk.states.max()), int(chunk.next_states.max())
+            )
+        if chunk.slots is not None:
+            self.slot_names = max(self.slot_names, chunk.slot_names, key=len)
+            for slot, count in zip(*np.unique(chunk.slots, return_counts=True), strict=True):
+                self.slot_counts[int(slot)] = self.slot_counts.get(int(slot), 0) + int(count)
+        t = chunk.timestamps[np.isfinite(chunk.timestamps)]
+        if t.size:
+            self.first_timestamp = min(self.first_timestamp, float(t.min()))
+            self.last_timestamp = max(self.last_timestamp, float(t.max()))
+
+    def summary(self) -> LogSummary:
+        first = self.first
+        if first is None:
+            raise LogFormatError("the log has no events")
+        found = self.first_timestamp <= self.last_timestamp
+        return LogSummary(
+            arm_names=first.arm_names,
+            context_shape=None if first.contexts is None else tuple(first.contexts.shape[1:]),
+            events=self.events,
+            skipped=self.skipped,
+            sequential=first.is_sequential,
+            n_states=self.largest_state + 1 if first.is_sequential else None,
+            slot_names=self.slot_names,
+            slot_counts=tuple(self.slot_counts.get(k, 0) for k in range(len(self.slot_names))),
+            arm_columns=tuple(first.arm_columns),
+            first_timestamp=self.first_timestamp if found else math.nan,
+            last_timestamp=self.last_timestamp if found else math.nan,
+            logged_probabilities=first.probabilities is not None,
+        )
+
+
+def summarize(chunks: Iterable[LoggedEvents]) -> LogSummary:
+    """The :class:`LogSummary` of a log, from one pass over its chunks."""
+    summarizer = Summarizer()
+    for chunk in chunks:
+        summarizer.add(chunk)
+    return summarizer.summary()
+
+
+# -- JSON lines --------------------------------------------------------------------------------
+
+
 def read_jsonl(
     source: str | Path | IO[str],
     *,
@@ -148,13 +315,14 @@ def read_jsonl(
     context_dim: int | None = None,
     chunk_size: int = CHUNK_SIZE,
     slot: str | None = None,
+    arm_columns: Sequence[str] = (),
 ) -> Iterator[LoggedEvents]:
     """The events of a JSON-lines log (the service's export), ``chunk_size`` at a time.
 
     ``arm_names`` default to the keys of the first event's ``probabilities`` (positions for
     Personalizer decisions); ``context_dim`` is needed only to hash dict contexts and
-    Personalizer features. ``slot``: only the decisions of that slot of multi-slot ranks.
-    Raises :class:`LogFormatError` naming the line.
+    Personalizer features. ``slot``: only the decisions of that slot. ``arm_columns``: fields
+    to read as arm columns. Raises :class:`LogFormatError` naming the line.
     """
     if isinstance(source, str | Path):
         with Path(source).open(encoding="utf-8") as handle:
@@ -164,6 +332,7 @@ def read_jsonl(
                 context_dim=context_dim,
                 chunk_size=chunk_size,
                 slot=slot,
+                arm_columns=arm_columns,
             )
         return
 
@@ -176,7 +345,12 @@ def read_jsonl(
                     raise LogFormatError(f"line {number}: not JSON ({error})") from None
 
     yield from from_records(
-        records(), arm_names=arm_names, context_dim=context_dim, chunk_size=chunk_size, slot=slot
+        records(),
+        arm_names=arm_names,
+        context_dim=context_dim,
+        chunk_size=chunk_size,
+        slot=slot,
+        arm_columns=arm_columns,
     )
 
 
@@ -188,103 +362,91 @@ def from_records(
     chunk_size: int = CHUNK_SIZE,
     where: str = "line",
     slot: str | None = None,
+    arm_columns: Sequence[str] = (),
 ) -> Iterator[LoggedEvents]:
     """Chunks of events from ``(position, record)`` pairs in the JSON-lines format."""
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be at least 1, got {chunk_size}")
+    layout = _Layout(context_dim, tuple(arm_columns), where)
     builder: _ChunkBuilder | None = None
     if arm_names is not None:
-        builder = _ChunkBuilder(tuple(arm_names), context_dim)
+        builder = _ChunkBuilder(tuple(arm_names), layout)
     pending_skips = 0
     for position, record in records:
-        if slot is not None and record.get("slot_id") != slot:
+        if slot is not None and slot_of(record) != slot:
             continue
         try:
             if builder is None:
-                builder = _ChunkBuilder(_arms_of(record), context_dim)
+                builder = _ChunkBuilder(_arms_of(record), layout)
             if record.get("reward") is None or record.get("reward_status", "accepted") not in (
                 LEARNED
             ):
                 pending_skips += 1
                 continue
-            builder.add(record)
+            builder.add(record, position)
         except (KeyError, TypeError, ValueError) as error:
             message = f"missing field {error}" if isinstance(error, KeyError) else str(error)
             raise LogFormatError(f"{where} {position}: {message}") from None
         if len(builder) == chunk_size or builder.floats() >= MAX_CHUNK_FLOATS:
             yield builder.build(pending_skips)
             builder, pending_skips = builder.fresh(), 0
-    if builder is not None and len(builder):
+    if builder is not None and (len(builder) or pending_skips):
         yield builder.build(pending_skips)
 
 
+def slot_of(record: Mapping[str, Any]) -> str | None:
+    """The slot a record's decision filled (``slot``, or the service's ``slot_id``), if any."""
+    slot = record.get("slot", record.get("slot_id"))
+    if slot is None or isinstance(slot, Mapping):
+        return None
+    return str(slot)
+
+
 def _arms_of(record: Mapping[str, Any]) -> tuple[str, ...]:
-    if _actions_of(record) is not None:
-        return tuple(str(k) for k in range(ACTION_POSITIONS))
+    if actions_of(record) is not None:
+        return positions(ACTION_POSITIONS)
     probabilities = record.get("probabilities")
     if not isinstance(probabilities, Mapping) or not probabilities:
         raise ValueError("no probabilities to name the arms by; give arm_names")
     return tuple(str(arm) for arm in probabilities)
 
 
-def _actions_of(record: Mapping[str, Any]) -> list[Mapping[str, Any]] | None:
-    """The actions of a Personalizer decision, or ``None`` for any other record."""
-    context = record.get("context")
-    if isinstance(context, Mapping) and "actions" in context:
-        return list(context["actions"])
-    return None
+@dataclass
+class _Layout:
+    """What every chunk of one log shares: how to read it, the slots met so far, and the
+    columns and shapes of its first event (every event must have the same)."""
 
+    context_dim: int | None
+    arm_columns: tuple[str, ...]
+    where: str
+    slots: dict[str, int] = field(default_factory=dict)
+    first: dict[str, object] | None = None
 
-def positional(
-    record: Mapping[str, Any], arm_names: Sequence[str], context_dim: int | None
-) -> Mapping[str, Any]:
-    """A Personalizer decision as a decision among positions ``arm_names`` (``"0"``, ``"1"``,
-    ...): the chosen position, each position's probability, the positions not eligible, and one
-    context row per position (zeros past the event's actions). Other records are unchanged."""
-    actions = _actions_of(record)
-    if actions is None:
-        return record
-    if context_dim is None:
-        raise ValueError("Personalizer features are hashed: give context_dim")
-    if arm_names != tuple(str(k) for k in range(len(arm_names))):
-        raise ValueError("the arms of a log of Personalizer decisions are positions 0, 1, ...")
-    ids = [str(action["id"]) for action in actions]
-    if len(ids) > len(arm_names):
-        raise ValueError(f"{len(ids)} actions, more than the {len(arm_names)} positions")
-    context = record["context"]
-    x = np.zeros((len(arm_names), context_dim))
-    slot = context.get("slot") or {}
-    pairs = [
-        (action_id, action.get("features")) for action_id, action in zip(ids, actions, strict=True)
-    ]
-    x[: len(ids)] = action_contexts(
-        context.get("contextFeatures"), pairs, context_dim, slot.get("features")
-    )
-    position = {action_id: str(k) for k, action_id in enumerate(ids)}
-    logged = record.get("probabilities")
-    probabilities = None
-    if logged is not None:
-        probabilities = {arm: 0.0 for arm in arm_names}
-        probabilities.update({position[action_id]: p for action_id, p in logged.items()})
-    excluded = [position[str(action_id)] for action_id in record.get("excluded_arms") or ()]
-    return {
-        **record,
-        "arm": position[str(record["arm"])],
-        "probabilities": probabilities,
-        "excluded_arms": excluded + list(arm_names[len(ids) :]),
-        "context": x,
-    }
+    def check_like_the_first(self, **layout: object) -> None:
+        if self.first is None:
+            self.first = layout
+            return
+        for name, value in layout.items():
+            first = self.first[name]
+            if value != first:
+                if value is None or first is None or isinstance(value, bool):
+                    raise ValueError(f"{name} is logged for some events and not others")
+                raise ValueError(f"{name} has shape {value}, but {first} in earlier events")
+
+    def slot_index(self, slot: str) -> int:
+        return self.slots.setdefault(slot, len(self.slots))
 
 
 class _ChunkBuilder:
-    """Columns of one chunk, appended record by record."""
+    """Columns of one chunk, appended record by record; numbers are checked in bulk when the
+    chunk is built, and a bad one is reported with the position of its record."""
 
-    def __init__(self, arm_names: tuple[str, ...], context_dim: int | None) -> None:
+    def __init__(self, arm_names: tuple[str, ...], layout: _Layout) -> None:
         if len(set(arm_names)) != len(arm_names) or not arm_names:
             raise ValueError(f"arm names must be distinct and not empty, got {arm_names}")
-        self.arm_names, self.context_dim = arm_names, context_dim
+        self.arm_names, self.layout = arm_names, layout
         self.index = {arm: k for k, arm in enumerate(arm_names)}
-        self.first_layout: dict[str, object] | None = None
+        self.positions: list[int] = []
         self.columns: dict[str, list[Any]] = {
             name: []
             for name in (
@@ -293,73 +455,74 @@ class _ChunkBuilder:
                 "arms",
                 "propensities",
                 "rewards",
-                "eligible",
+                "excluded",
                 "probabilities",
                 "contexts",
                 "session_ids",
                 "steps",
                 "states",
                 "next_states",
+                "slots",
+                *(f"column:{name}" for name in layout.arm_columns),
             )
         }
 
     def fresh(self) -> _ChunkBuilder:
-        """An empty builder for the next chunk, holding the log to the same layout."""
-        builder = _ChunkBuilder(self.arm_names, self.context_dim)
-        builder.first_layout = self.first_layout
-        return builder
+        """An empty builder for the next chunk of the same log."""
+        return _ChunkBuilder(self.arm_names, self.layout)
 
     def __len__(self) -> int:
-        return len(self.columns["arms"])
+        return len(self.positions)
 
     def floats(self) -> int:
         """Context coordinates held so far (per-arm contexts make events large)."""
         contexts = self.columns["contexts"]
         return 0 if not contexts or contexts[0] is None else len(contexts) * contexts[0].size
 
-    def add(self, record: Mapping[str, Any]) -> None:
-        record = positional(record, self.arm_names, self.context_dim)
+    def add(self, record: Mapping[str, Any], position: int) -> None:
+        layout = self.layout
+        record = positional(record, self.arm_names, layout.context_dim, layout.arm_columns)
+        c = self.columns
         arm = self.arm_index(record["arm"])
         propensity = float(record["propensity"])
         if not 0.0 < propensity <= 1.0:
             raise ValueError(f"propensity must be in (0, 1], got {propensity}")
-        eligible = np.ones(len(self.arm_names), dtype=bool)
-        for excluded in record.get("excluded_arms") or ():
-            eligible[self.arm_index(excluded)] = False
-        c = self.columns
-        c["event_ids"].append(str(record.get("event_id", len(self))))
-        c["timestamps"].append(float(record.get("timestamp", np.nan)))
-        c["arms"].append(arm)
-        c["propensities"].append(propensity)
-        c["rewards"].append(_finite(record["reward"], "reward"))
-        c["eligible"].append(eligible)
-        probabilities = self.probabilities(record.get("probabilities"))
+        excluded = [self.arm_index(name) for name in record.get("excluded_arms") or ()]
+        reward = float(record["reward"])
+        if not math.isfinite(reward):
+            raise ValueError(f"reward must be a finite number, got {record['reward']!r}")
+        probabilities = self.per_arm(record.get("probabilities"), "probabilities")
         context = self.context(record.get("context"))
-        self.check_like_the_first(
-            probabilities=None if probabilities is None else probabilities.shape,
+        slot = slot_of(record)
+        columns = [self.per_arm(record.get(name), name) for name in layout.arm_columns]
+        for name, values in zip(layout.arm_columns, columns, strict=True):
+            if values is None:
+                raise ValueError(f"no arm column {name!r}")
+        layout.check_like_the_first(
+            probabilities=probabilities is not None,
             context=None if context is None else context.shape,
             session_id="session_id" in record,
+            slot=slot is not None,
         )
+        c["event_ids"].append(str(record.get("event_id", position)))
+        c["timestamps"].append(_timestamp(record.get("timestamp")))
+        c["arms"].append(arm)
+        c["propensities"].append(propensity)
+        c["rewards"].append(reward)
+        c["excluded"].append(excluded)
         c["probabilities"].append(probabilities)
         c["contexts"].append(context)
+        for name, values in zip(layout.arm_columns, columns, strict=True):
+            c[f"column:{name}"].append(values)
+        if slot is not None:
+            c["slots"].append(layout.slot_index(slot))
         if "session_id" in record:
             c["session_ids"].append(str(record["session_id"]))
             c["steps"].append(int(record["step"]))
             c["states"].append(int(record["state"]))
             done = bool(record.get("done", False))
             c["next_states"].append(DONE if done else int(record["next_state"]))
-
-    def check_like_the_first(self, **layout: object) -> None:
-        """Every event of a log has the columns, and the shapes, of its first event."""
-        if self.first_layout is None:
-            self.first_layout = layout
-            return
-        for name, value in layout.items():
-            first = self.first_layout[name]
-            if value != first:
-                if value is None or first is None or isinstance(value, bool):
-                    raise ValueError(f"{name} is logged for some events and not others")
-                raise ValueError(f"{name} has shape {value}, but {first} in earlier events")
+        self.positions.append(position)
 
     def arm_index(self, arm: object) -> int:
         try:
@@ -367,20 +530,18 @@ class _ChunkBuilder:
         except KeyError:
             raise ValueError(f"unknown arm {arm!r}; the arms are {list(self.arm_names)}") from None
 
-    def probabilities(self, probabilities: object) -> FloatArray | None:
-        if probabilities is None:
-            return None
-        if not isinstance(probabilities, Mapping) or set(probabilities) != set(self.arm_names):
-            raise ValueError(f"probabilities must give every arm of {list(self.arm_names)}")
-        return np.array([_finite(probabilities[arm], "probability") for arm in self.arm_names])
+    def per_arm(self, values: object, name: str) -> list[float] | None:
+        return None if values is None else arm_values(values, self.arm_names, name)
 
     def context(self, context: object) -> FloatArray | None:
         if context is None:
             return None
         if isinstance(context, Mapping):
-            if self.context_dim is None:
+            if self.layout.context_dim is None:
                 raise ValueError("dict contexts are hashed: give context_dim")
-            return hash_features(context, self.context_dim)
+            from sdm_core.features import hash_features  # River, only for logs that need it
+
+            return hash_features(context, self.layout.context_dim)
         x = np.asarray(context, dtype=np.float64)
         if not np.isfinite(x).all():
             raise ValueError("context must contain only finite numbers")
@@ -388,8 +549,20 @@ class _ChunkBuilder:
 
     def build(self, skipped: int) -> LoggedEvents:
         c = self.columns
-        n = len(self)
+        n, K = len(self), len(self.arm_names)
+        eligible = np.ones((n, K), dtype=bool)
+        for i, excluded in enumerate(c["excluded"]):
+            if excluded:
+                eligible[i, excluded] = False
         sessions = c["session_ids"]
+        arm_columns = {
+            name: self.finite(c[f"column:{name}"], name, (n, K)) for name in self.layout.arm_columns
+        }
+        probabilities = contexts = None
+        if n and c["probabilities"][0] is not None:
+            probabilities = self.finite(c["probabilities"], "probability", (n, K))
+        if n and c["contexts"][0] is not None:
+            contexts = self.finite(c["contexts"], "context", (n, *c["contexts"][0].shape))
         return LoggedEvents(
             arm_names=self.arm_names,
             event_ids=np.array(c["event_ids"], dtype=np.str_),
@@ -397,103 +570,179 @@ class _ChunkBuilder:
             arms=np.array(c["arms"], dtype=np.int64),
             propensities=np.array(c["propensities"], dtype=np.float64),
             rewards=np.array(c["rewards"], dtype=np.float64),
-            eligible=np.array(c["eligible"], dtype=bool).reshape(n, len(self.arm_names)),
-            probabilities=_stack_or_none(c["probabilities"]),
-            contexts=_stack_or_none(c["contexts"]),
+            eligible=eligible,
+            probabilities=probabilities,
+            contexts=contexts,
             session_ids=np.array(sessions, dtype=np.str_) if sessions else None,
             steps=np.array(c["steps"], dtype=np.int64) if sessions else None,
             states=np.array(c["states"], dtype=np.int64) if sessions else None,
             next_states=np.array(c["next_states"], dtype=np.int64) if sessions else None,
+            slots=np.array(c["slots"], dtype=np.int64) if c["slots"] else None,
+            slot_names=tuple(self.layout.slots),
+            arm_columns=arm_columns,
             skipped=skipped,
         )
 
+    def finite(self, rows: list[Any], name: str, shape: tuple[int, ...]) -> FloatArray:
+        """``rows`` as one array of ``shape``, or a ValueError naming the first row with a
+        number that is not finite."""
+        values = np.array(rows, dtype=np.float64).reshape(shape)
+        bad = ~np.isfinite(values.reshape(len(values), -1)).all(axis=1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise LogFormatError(
+                f"{self.layout.where} {self.positions[i]}: {name} must contain only finite numbers"
+            )
+        return values
 
-def _finite(value: object, name: str) -> float:
-    number = float(value)  # type: ignore[arg-type]
-    if not np.isfinite(number):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    return number
+
+def arm_values(values: object, arm_names: Sequence[str], name: str) -> list[float]:
+    """A value for every arm, from a mapping by arm name or a list in the arms' order; a
+    ValueError naming ``name`` otherwise."""
+    if isinstance(values, Mapping):
+        if len(values) != len(arm_names) or not all(arm in values for arm in arm_names):
+            raise ValueError(f"{name} must give every arm of {list(arm_names)}")
+        return [float(values[arm]) for arm in arm_names]
+    if isinstance(values, list | tuple) and len(values) == len(arm_names):
+        return [float(value) for value in values]
+    raise ValueError(
+        f"{name} must give every arm of {list(arm_names)}: a mapping by arm name or a list of "
+        f"{len(arm_names)} numbers"
+    )
 
 
-def _stack_or_none(values: list[FloatArray | None]) -> FloatArray | None:
-    """The rows stacked (all of one shape: see ``check_like_the_first``), or ``None``."""
-    if not values or values[0] is None:
-        return None
-    return np.stack(values)  # type: ignore[arg-type]
+def _timestamp(value: object) -> float:
+    if value is None:
+        return math.nan
+    if isinstance(value, str):
+        try:
+            return datetime.fromisoformat(value).timestamp()
+        except ValueError:
+            raise ValueError(f"timestamp {value!r} is neither seconds nor ISO 8601") from None
+    return float(value)  # type: ignore[arg-type]
 
 
 # -- Parquet -----------------------------------------------------------------------------------
 
+FORMAT_KEY = b"sdm.format"
 ARM_NAMES_KEY = b"sdm.arm_names"
-CONTEXT_SHAPE_KEY = b"sdm.context_shape"
+SHAPES_KEY = b"sdm.shapes"
+SUMMARY_KEY = b"sdm.summary"
+#: Rows of numbers stored as one fixed-size binary value each: name -> its NumPy dtype.
+_ROW_COLUMNS = {"eligible": np.bool_, "probabilities": np.float64, "contexts": np.float64}
+_ARM_COLUMN_PREFIX = "arm_column:"
 
 
 def write_parquet(chunks: Iterable[LoggedEvents], path: str | Path) -> int:
-    """Write ``chunks`` to one Parquet file (columns as in :class:`LoggedEvents`, the arm names
-    and context shape in its metadata); returns the number of events written."""
+    """Write ``chunks`` to one Parquet file (the columns of :class:`LoggedEvents`, the arm names,
+    row shapes and :class:`LogSummary` in its metadata); returns the number of events written."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     writer: pq.ParquetWriter | None = None
-    written = 0
+    summarizer = Summarizer()
     try:
         for chunk in chunks:
+            summarizer.add(chunk)
             table = _to_table(chunk, pa)
             if writer is None:
-                writer = pq.ParquetWriter(str(path), table.schema)
+                writer = pq.ParquetWriter(str(path), table.schema, use_dictionary=False)
             writer.write_table(table)
-            written += len(chunk)
+        if writer is not None:
+            writer.add_key_value_metadata({SUMMARY_KEY: summarizer.summary().to_json()})
     finally:
         if writer is not None:
             writer.close()
     if writer is None:
         raise LogFormatError("the log has no events")
-    return written
+    return summarizer.events
 
 
 def _to_table(chunk: LoggedEvents, pa: Any) -> Any:
     columns: dict[str, Any] = {}
+    shapes: dict[str, list[int]] = {}
+    rows = {name: getattr(chunk, name) for name in _ROW_COLUMNS}
+    rows |= {_ARM_COLUMN_PREFIX + name: values for name, values in chunk.arm_columns.items()}
     for f in fields(chunk):
         value = getattr(chunk, f.name)
-        if f.name in ("arm_names", "skipped") or value is None:
-            continue
-        if value.ndim == 1:
+        if isinstance(value, np.ndarray) and f.name not in rows:
             columns[f.name] = pa.array(value)
-        else:  # a row per event, flattened to a fixed-size list
-            flat = value.reshape(len(chunk), -1)
-            columns[f.name] = pa.FixedSizeListArray.from_arrays(
-                pa.array(flat.ravel()), flat.shape[1]
-            )
-    metadata = {ARM_NAMES_KEY: json.dumps(chunk.arm_names).encode()}
-    if chunk.contexts is not None:
-        metadata[CONTEXT_SHAPE_KEY] = json.dumps(chunk.contexts.shape[1:]).encode()
+    columns["event_hashes"] = pa.array(chunk.hashes())
+    for name, value in rows.items():
+        if value is None:
+            continue
+        flat = np.ascontiguousarray(value).reshape(len(chunk), -1)
+        width = flat.shape[1] * flat.itemsize
+        columns[name] = pa.FixedSizeBinaryArray.from_buffers(
+            pa.binary(width), len(chunk), [None, pa.py_buffer(flat.tobytes())]
+        )
+        shapes[name] = list(value.shape[1:])
+    metadata = {
+        FORMAT_KEY: b"2",
+        ARM_NAMES_KEY: json.dumps(chunk.arm_names).encode(),
+        SHAPES_KEY: json.dumps(shapes).encode(),
+    }
     return pa.table(columns).replace_schema_metadata(metadata)
 
 
-def read_parquet(path: str | Path, *, chunk_size: int = CHUNK_SIZE) -> Iterator[LoggedEvents]:
-    """The events of a Parquet log written by :func:`write_parquet`, ``chunk_size`` at a time."""
-    import pyarrow as pa
+def read_summary(path: str | Path) -> LogSummary:
+    """The :class:`LogSummary` of a Parquet log (from its metadata; from a pass over the log
+    for a file written before the summary was kept)."""
     import pyarrow.parquet as pq
 
-    file = pq.ParquetFile(str(path))
+    metadata = pq.ParquetFile(str(path)).metadata.metadata or {}
+    if SUMMARY_KEY in metadata:
+        return LogSummary.from_json(metadata[SUMMARY_KEY])
+    return summarize(read_parquet(path))
+
+
+def read_parquet(path: str | Path, *, chunk_size: int = CHUNK_SIZE) -> Iterator[LoggedEvents]:
+    """The events of a Parquet log written by :func:`write_parquet`, ``chunk_size`` at a time
+    (event ids as an object array: making NumPy strings of them would cost more than reading
+    every other column)."""
+    import pyarrow.parquet as pq
+
+    file = pq.ParquetFile(str(path), memory_map=True)
     metadata = file.schema_arrow.metadata or {}
     if ARM_NAMES_KEY not in metadata:
         raise LogFormatError(f"{path}: not an sdm log (no {ARM_NAMES_KEY.decode()} metadata)")
     arm_names = tuple(json.loads(metadata[ARM_NAMES_KEY]))
-    context_shape = tuple(json.loads(metadata.get(CONTEXT_SHAPE_KEY, b"[]")))
+    legacy = FORMAT_KEY not in metadata  # lists of numbers, as sdm wrote before format 2
+    shapes = json.loads(metadata.get(SHAPES_KEY, b"{}"))
+    if legacy:
+        shapes = {"contexts": json.loads(metadata.get(b"sdm.context_shape", b"[]"))}
+    file_metadata = file.metadata.metadata or {}
+    slot_names: tuple[str, ...] = ()
+    if SUMMARY_KEY in file_metadata:
+        slot_names = LogSummary.from_json(file_metadata[SUMMARY_KEY]).slot_names
     for batch in file.iter_batches(batch_size=chunk_size):
         n = batch.num_rows
         columns: dict[str, Any] = {}
+        arm_columns: dict[str, FloatArray] = {}
         for name in batch.schema.names:
             column = batch.column(name)
-            if pa.types.is_fixed_size_list(column.type):
-                values = column.flatten().to_numpy(zero_copy_only=False)
-                shape = (n, *context_shape) if name == "contexts" else (n, -1)
-                columns[name] = values.reshape(shape)
+            shape = (n, *shapes.get(name, [len(arm_names)]))
+            if legacy and name in _ROW_COLUMNS:
+                values = column.flatten().to_numpy(zero_copy_only=False).reshape(shape)
+            elif name in _ROW_COLUMNS or name.startswith(_ARM_COLUMN_PREFIX):
+                dtype = np.dtype(_ROW_COLUMNS.get(name, np.float64))
+                count = int(np.prod(shape))
+                width = column.type.byte_width
+                values = np.frombuffer(
+                    column.buffers()[1], dtype=dtype, count=count, offset=column.offset * width
+                ).reshape(shape)
             else:
-                columns[name] = column.to_numpy(zero_copy_only=False)
-        columns["event_ids"] = columns["event_ids"].astype(np.str_)
+                values = column.to_numpy(zero_copy_only=False)
+            if name.startswith(_ARM_COLUMN_PREFIX):
+                arm_columns[name.removeprefix(_ARM_COLUMN_PREFIX)] = values
+            else:
+                columns[name] = values
         if columns.get("session_ids") is not None:
             columns["session_ids"] = columns["session_ids"].astype(np.str_)
-        columns["eligible"] = columns["eligible"].astype(bool)
-        yield LoggedEvents(arm_names=arm_names, **columns)
+        columns["eligible"] = columns["eligible"].astype(bool, copy=False)
+        yield LoggedEvents(
+            arm_names=arm_names,
+            **columns,
+            slot_names=slot_names if "slots" in columns else (),
+            arm_columns=arm_columns,
+        )

@@ -29,15 +29,12 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from sdm_core.learner import DiscretePolicy, sample_indices
 from sdm_core.ope.estimate import Estimate
 from sdm_core.ope.logs import BoolArray, FloatArray, IntArray, LoggedEvents
-from sdm_core.ope.targets import Candidate, learn, policy_inputs
+from sdm_core.ope.targets import Candidate, Run
 from sdm_core.ope.uncertainty import (
     PoissonBootstrap,
     StreamingMoments,
@@ -68,6 +65,13 @@ class ReplayResult:
     estimate: Estimate
     matched: IntArray
     running_mean: FloatArray
+
+    def curve(self) -> dict[str, list[float]]:
+        """The learning curve as plain JSON values."""
+        return {
+            "matched": self.matched.astype(float).tolist(),
+            "running_mean": self.running_mean.tolist(),
+        }
 
 
 def replay(
@@ -100,120 +104,124 @@ def replay(
     is not Q-learning; evaluate sessions with the sequential estimators), for an empty log, and
     when the log does not fit the candidate (arms, context shape).
     """
-    policy = candidate.fresh_policy()
-    if policy.observes == "state":
-        raise ValueError(
-            f"candidate {candidate.label!r}: replay evaluates bandit candidates; a qlearning "
-            "policy acts on sessions, where learning each matched step as a one-shot round is "
-            "not Q-learning: evaluate it with the sequential estimators (pdis, wpdis, pddr)"
-        )
-    check_bootstrap(bootstrap)
-    if checkpoints < 1:
-        raise ValueError(f"checkpoints must be at least 1, got {checkpoints}")
+    check_replayable(candidate)
     n_events = sum(len(chunk) for chunk in source())
     if n_events == 0:
         raise ValueError("the log has no events")
-    marks = np.unique(np.ceil(np.linspace(0.0, n_events, checkpoints + 1)[1:]).astype(np.int64))
-
-    draws = np.random.default_rng([seed, 0])
-    moments = StreamingMoments(1)  # of the matched rewards
-    resampled = PoissonBootstrap(bootstrap, 1, seed) if bootstrap else None
-    curve_matched: list[int] = []
-    curve_mean: list[float] = []
-    seen = uniform_events = 0
-    total = 0.0  # of the matched rewards
-    expected_matches = 0.0
-    sequential = False
+    run = Run(candidate, block=1, weighted=False, replay=True)
+    replayed = ReplayRun(n_events, bootstrap=bootstrap, seed=seed, checkpoints=checkpoints)
+    draws = replay_draws(seed)
     for chunk in source():
+        u = draws.random(len(chunk))
+        pi = run.probabilities(chunk)
+        replayed.add(chunk, run.matches(chunk, pi, u))
+        if progress is not None:
+            progress(len(chunk))
+    result = replayed.result()
+    for note in result.estimate.warnings:
+        warnings.warn(note, stacklevel=2)
+    return result
+
+
+def check_replayable(candidate: object) -> None:
+    """A ValueError for a candidate replay cannot evaluate: one that observes states (it acts
+    on sessions, where a matched step learned as a one-shot round is not what it learns)."""
+    if isinstance(candidate, Candidate) and candidate.policy.observes == "state":
+        raise ValueError(
+            f"candidate {candidate.label!r}: replay evaluates bandit candidates; a "
+            f"{candidate.policy.algorithm} policy acts on sessions, where learning each matched "
+            "step as a one-shot round is not its learning: evaluate it with the sequential "
+            "estimators (pdis, wpdis, pddr)"
+        )
+
+
+def replay_draws(seed: int) -> np.random.Generator:
+    """The stream of uniform numbers replay draws the candidates' arms with, one per event in
+    log order (every candidate of an evaluation gets the same numbers)."""
+    return np.random.default_rng([seed, 0])
+
+
+class ReplayRun:
+    """Replay's figures for one group of ``n_events`` events (the whole log, or one slot), from
+    which events the candidate matched, chunk by chunk. Memory stays flat: the checkpoints of
+    the learning curve and the running moments."""
+
+    def __init__(self, n_events: int, *, bootstrap: int, seed: int, checkpoints: int) -> None:
+        check_bootstrap(bootstrap)
+        if checkpoints < 1:
+            raise ValueError(f"checkpoints must be at least 1, got {checkpoints}")
+        self.n_events = n_events
+        self.marks = np.unique(
+            np.ceil(np.linspace(0.0, n_events, checkpoints + 1)[1:]).astype(np.int64)
+        )
+        self.moments = StreamingMoments(1)  # of the matched rewards
+        self.resampled = PoissonBootstrap(bootstrap, 1, seed) if bootstrap else None
+        self.curve_matched: list[int] = []
+        self.curve_mean: list[float] = []
+        self.seen = self.uniform_events = 0
+        self.total = 0.0  # of the matched rewards
+        self.expected_matches = 0.0
+        self.sequential = False
+
+    def add(self, chunk: LoggedEvents, hits: BoolArray) -> None:
         n = len(chunk)
-        if seen + n > n_events:
+        seen = self.seen
+        if seen + n > self.n_events:
             raise ValueError("the log changed between two readings (more events the second time)")
-        inputs = policy_inputs(policy, chunk)
-        hits = _matches(policy, candidate.learning, chunk, inputs, draws.random(n))
         eligible_count = np.count_nonzero(chunk.eligible, axis=1)
-        uniform_events += int(
+        self.uniform_events += int(
             np.count_nonzero(np.abs(chunk.propensities * eligible_count - 1.0) <= UNIFORM_TOLERANCE)
         )
-        expected_matches += float(np.sum(1.0 / eligible_count))
-        sequential |= chunk.is_sequential
+        self.expected_matches += float(np.sum(1.0 / eligible_count))
+        self.sequential |= chunk.is_sequential
 
+        marks = self.marks
         in_chunk = marks[(marks > seen) & (marks <= seen + n)] - seen - 1
-        running_n = moments.n + np.cumsum(hits)[in_chunk]
-        running_sum = total + np.cumsum(np.where(hits, chunk.rewards, 0.0))[in_chunk]
+        running_n = self.moments.n + np.cumsum(hits)[in_chunk]
+        running_sum = self.total + np.cumsum(np.where(hits, chunk.rewards, 0.0))[in_chunk]
         rewards = chunk.rewards[hits]
-        moments.add(rewards[:, None])
-        total += float(rewards.sum())
-        if resampled is not None:
-            resampled.add(rewards[:, None], (seen + np.flatnonzero(hits)).astype(np.uint64))
-        curve_matched.extend(running_n.tolist())
+        self.moments.add(rewards[:, None])
+        self.total += float(rewards.sum())
+        if self.resampled is not None:
+            self.resampled.add(rewards[:, None], (seen + np.flatnonzero(hits)).astype(np.uint64))
+        self.curve_matched.extend(running_n.tolist())
         with np.errstate(invalid="ignore", divide="ignore"):
-            curve_mean.extend((running_sum / running_n).tolist())
-        seen += n
-        if progress is not None:
-            progress(n)
-    if seen != n_events:
-        raise ValueError("the log changed between two readings (fewer events the second time)")
+            self.curve_mean.extend((running_sum / running_n).tolist())
+        self.seen += n
 
-    matched = moments.n
-    notes = _warnings(n_events, uniform_events, matched, sequential)
-    for note in notes:
-        warnings.warn(note, stacklevel=2)
-    value = float(moments.mean[0]) if matched else float("nan")
-    estimate = Estimate(
-        estimator="replay",
-        value=value,
-        normal_ci=normal_interval(value, standard_error(moments.covariance()[0, 0], matched)),
-        bootstrap_ci=None if resampled is None else percentile_interval(resampled.means()[:, 0]),
-        n=matched,
-        effective_sample_size=float(matched),
-        diagnostics={
-            "events": float(n_events),
-            "matched": float(matched),
-            "match_rate": matched / n_events,
-            "expected_match_rate": expected_matches / n_events,
-            "non_uniform_events": float(n_events - uniform_events),
-        },
-        warnings=notes,
-    )
-    return ReplayResult(
-        estimate=estimate,
-        matched=np.array(curve_matched, dtype=np.int64),
-        running_mean=np.array(curve_mean, dtype=np.float64),
-    )
-
-
-def _matches(
-    policy: DiscretePolicy,
-    learning: bool,
-    chunk: LoggedEvents,
-    inputs: NDArray[Any] | None,
-    u: FloatArray,
-) -> BoolArray:
-    """Which events of ``chunk`` the candidate matches, drawing its arm for event ``i`` with
-    ``u[i]``; a learning candidate learns each matched event before the next decision."""
-    n = len(chunk)
-    hits = np.zeros(n, dtype=bool)
-    # A fixed policy scores the whole chunk at once. A learning one changes only at a match, so
-    # it scores a window of events, replays them up to the first match, learns it and goes on
-    # from the next event: the same decisions as one event at a time, in fewer NumPy calls.
-    window = n if not learning else 2 * policy.n_arms
-    start = 0
-    while start < n:
-        stop = min(n, start + window)
-        x = None if inputs is None else inputs[start:stop]
-        p = policy.batch_probabilities(x, chunk.eligible[start:stop])
-        agree = np.flatnonzero(sample_indices(p, u[start:stop]) == chunk.arms[start:stop])
-        if not learning:
-            hits[start + agree] = True
-            start = stop
-        elif agree.size:
-            first = start + int(agree[0])
-            hits[first] = True
-            learn(policy, chunk, inputs, first)
-            start = first + 1
-        else:
-            start = stop
-    return hits
+    def result(self) -> ReplayResult:
+        n_events, moments = self.n_events, self.moments
+        if self.seen != n_events:
+            raise ValueError("the log changed between two readings (fewer events the second time)")
+        matched = moments.n
+        notes = _warnings(n_events, self.uniform_events, matched, self.sequential)
+        value = float(moments.mean[0]) if matched else float("nan")
+        resampled = self.resampled
+        estimate = Estimate(
+            estimator="replay",
+            value=value,
+            normal_ci=normal_interval(value, standard_error(moments.covariance()[0, 0], matched)),
+            bootstrap_ci=None
+            if resampled is None
+            else percentile_interval(resampled.means()[:, 0]),
+            n=matched,
+            effective_sample_size=float(matched),
+            diagnostics={
+                "events": float(n_events),
+                "matched": float(matched),
+                "match_rate": matched / n_events if n_events else float("nan"),
+                "expected_match_rate": self.expected_matches / n_events
+                if n_events
+                else float("nan"),
+                "non_uniform_events": float(n_events - self.uniform_events),
+            },
+            warnings=notes,
+        )
+        return ReplayResult(
+            estimate=estimate,
+            matched=np.array(self.curve_matched, dtype=np.int64),
+            running_mean=np.array(self.curve_mean, dtype=np.float64),
+        )
 
 
 def _warnings(

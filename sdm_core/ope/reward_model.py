@@ -1,30 +1,51 @@
 """The reward model ``q_hat(x, a)`` of the direct and doubly robust estimators, cross-fitted and
-fitted from streamed sufficient statistics.
+fitted from streamed sufficient statistics, or supplied by the user.
 
-The direct method (DM) and doubly robust (DR) estimators of :mod:`sdm_core.ope.estimators` need an
-estimate of the mean reward ``q(x, a) = E[r | x, a]``. This module fits one model per arm on the
-features ``phi = [x, 1]`` (the context and an intercept; for per-arm contexts ``(n, K, d)`` the row
-``x_{i,a}`` of the arm in question; for context-free logs ``phi = [1]``):
+The direct method (DM) and the doubly robust family (DR, SNDR, Switch-DR, DRos) of
+:mod:`sdm_core.ope.estimators` need an estimate of the mean reward ``q(x, a) = E[r | x, a]``.
+Each event's features are ``phi = [x, 1]``: its context (for per-arm contexts ``(n, K, d)``, the
+row ``x_{i,a}`` of the arm in question, the arm's *action features*), followed by a one-hot
+code of its slot when the log has several, and a constant. Two structures:
 
-- ``"ridge"``: ``q_hat(x, a) = theta_a . phi``, with ``theta_a`` minimising
-  ``sum_i (r_i - theta_a . phi_i)^2 + ridge |theta_a without its intercept|^2`` over the events
-  that played ``a``. Its sufficient statistics ``A_a = sum phi phi^T`` and ``b_a = sum r phi`` are
-  accumulated chunk by chunk in one pass, then ``theta_a = (A_a + ridge P)^-1 b_a`` (``P`` the
-  identity without the intercept's entry, so that a context-free log gets exactly the per-arm
-  mean reward).
-- ``"logistic"``: ``q_hat(x, a) = sigmoid(theta_a . phi)`` for rewards in [0, 1], the penalised
-  likelihood maximised by Newton's method (iteratively reweighted least squares): each iteration
-  is one streamed pass accumulating the gradient ``sum (r - p) phi`` and Hessian
-  ``sum p (1 - p) phi phi^T`` at the current ``theta``, then one Newton step. The intercept is
-  penalised too, which keeps the iterates finite when an arm's rewards are all 0 or all 1.
+- ``"per_arm"``: one model per arm, ``eta = theta_a . phi``, each with its own unpenalized
+  intercept. A context-free log gets exactly the per-arm mean reward.
+- ``"pooled"``: one model over all arms, ``eta = theta . phi_x + b_a + c``: the arms share the
+  coefficients of their features (what action features are for: a new action with known
+  features is predicted from the others), each arm adds an offset ``b_a``, and ``c`` is one
+  unpenalized intercept. Coefficients and offsets are penalized, so arms with few events are
+  shrunk toward what the others say.
+
+and two links:
+
+- ``"ridge"``: ``q_hat = eta``, minimising ``sum_i (r_i - eta_i)^2 + ridge |coefficients|^2``
+  (the intercepts unpenalized): the sufficient statistics ``A = sum phi phi^T`` and
+  ``b = sum r phi`` of each fold and arm are accumulated chunk by chunk in one pass, then one
+  linear solve per model.
+- ``"logistic"``: ``q_hat = sigmoid(eta)`` for rewards in [0, 1], the penalized likelihood
+  maximised by Newton's method (iteratively reweighted least squares): each iteration is one
+  streamed pass accumulating the gradient ``sum (r - p) phi`` and Hessian
+  ``sum p (1 - p) phi phi^T`` at the current coefficients, then one Newton step.
+
+The intercepts are never penalized. That is what keeps the model calibrated on rare rewards: at
+the optimum the score equation of an unpenalized intercept reads ``sum_i (r_i - q_hat_i) = 0``
+over its training events, so the mean prediction is the mean reward, however rare. A penalized
+intercept is pulled toward ``eta = 0`` (``q = 1/2``) by ``ridge * c`` against a score of the
+order of the number of rewards: with 25 clicks an arm's rate comes out 20% too high. Where the
+training rewards of a model (per arm: of an arm) are all 0 or all 1, the unpenalized likelihood
+has no finite optimum; the model then predicts that constant, the optimum's limit.
 
 Cross-fitting (Chernozhukov et al. 2018; for off-policy evaluation Narita, Yasui and Yata 2019,
 and the ``n_folds`` option of Open Bandit Pipeline's ``RegressionModel.fit_predict``, Saito et al.
-2021): every event is put in one of ``folds`` folds by a hash of its ``event_id`` (so every pass,
-and every run, agrees without storing anything per event), and the model ``f`` is fitted on all
-folds but ``f``. An event of fold ``f`` is always predicted by model ``f``, which never saw it, so
-its DR correction ``r - q_hat`` is not shrunk by overfitting. Memory is ``O(folds K d^2)`` however
-long the log.
+2021): every event is put in one of ``folds`` folds by a hash of its ``event_id`` mixed with
+``fold_seed`` (so every pass, and every run with the same seed, agrees without storing anything
+per event), and the model ``f`` is fitted on all folds but ``f``. An event of fold ``f`` is always
+predicted by model ``f``, which never saw it, so its DR correction ``r - q_hat`` is not shrunk by
+overfitting. Memory is ``O(folds^2 K d^2)`` however long the log.
+
+Instead of a fitted model, the user may supply the predictions (Open Bandit Pipeline's
+``estimated_rewards_by_reg_model``) as an arm column of the log: :class:`SuppliedPredictions`.
+Either way :class:`ModelCheck` reports the model's error (held out, when cross-fitted) next to
+a constant predictor's, and warns when the model does no better.
 
 References:
     Victor Chernozhukov et al. "Double/debiased machine learning for treatment and structural
@@ -48,86 +69,78 @@ References:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
-from typing import Literal
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
+from sdm_core.ope.hashing import hash_ids, seeded
 from sdm_core.ope.logs import BoolArray, FloatArray, IntArray, LoggedEvents
+from sdm_core.ope.numerics import matvec, thin_matmul
 
 RewardModelKind = Literal["ridge", "logistic"]
 REWARD_MODELS: tuple[RewardModelKind, ...] = ("ridge", "logistic")
+Structure = Literal["per_arm", "pooled"]
+STRUCTURES: tuple[Structure, ...] = ("per_arm", "pooled")
 #: Newton passes at most for ``"logistic"``; it stops earlier once a step changes no
 #: coefficient by more than :data:`LOGISTIC_TOLERANCE`.
 LOGISTIC_ITERATIONS = 10
 LOGISTIC_TOLERANCE = 1e-7
 
-#: Multiplier of the polynomial hash of event ids (the 32-bit FNV prime).
-_HASH_BASE = 0x01000193
 
-
-def assign_folds(event_ids: NDArray[np.str_], folds: int) -> IntArray:
-    """The fold of each event, in ``[0, folds)``, from a hash of its id alone.
-
-    The id's code points ``c_j`` are hashed as ``sum_j c_j B^j mod 2^32`` (one integer
-    matrix-vector product per chunk), then mixed by the splitmix64 finaliser so that the residue
-    mod ``folds`` uses well-mixed bits. Unlike Python's ``hash`` it is the same in every process,
-    and it does not depend on how wide a chunk's strings are (padding adds zeros), so every pass
-    over a log agrees.
+def assign_folds(events: NDArray[Any], folds: int, seed: int = 0) -> IntArray:
+    """The fold of each event, in ``[0, folds)``: its id's hash (or the hashes themselves,
+    ``uint64``; :func:`~sdm_core.ope.hashing.hash_ids`) mixed with ``seed`` by SplitMix64, so
+    that the residue mod ``folds`` uses well-mixed bits. Every pass over a log, in every process,
+    agrees; another seed draws other folds.
 
     >>> assign_folds(np.array(["e1", "e2", "e3", "a-much-longer-event-id"]), 2).tolist()
     [0, 1, 0, 0]
     >>> assign_folds(np.array(["e2"]), 2).tolist()  # alone, in an array of another width
     [1]
     """
-    ids = np.ascontiguousarray(np.asarray(event_ids).astype(np.str_, copy=False))
-    n, width = ids.shape[0], ids.dtype.itemsize // 4
-    if n and width:
-        codes = ids.view(np.uint32).reshape(n, width)
-        powers = np.cumprod(np.full(width, _HASH_BASE, dtype=np.uint32), dtype=np.uint32)
-        h = (codes @ powers).astype(np.uint64)  # wraps mod 2^32, as intended
-    else:
-        h = np.zeros(n, dtype=np.uint64)
-    folds_of: IntArray = (splitmix64(h) % np.uint64(folds)).astype(np.int64)
+    keys = events if events.dtype == np.uint64 else hash_ids(events)
+    folds_of: IntArray = (seeded(keys, seed) % np.uint64(folds)).astype(np.int64)
     return folds_of
-
-
-def splitmix64(z: NDArray[np.uint64]) -> NDArray[np.uint64]:
-    """SplitMix64's finaliser (Steele, Lea and Flood 2014), in place on ``z``: a bijection of
-    64-bit words in which every output bit depends on every input bit."""
-    z ^= z >> np.uint64(30)
-    z *= np.uint64(0xBF58476D1CE4E5B9)
-    z ^= z >> np.uint64(27)
-    z *= np.uint64(0x94D049BB133111EB)
-    z ^= z >> np.uint64(31)
-    return z
 
 
 @dataclass(frozen=True)
 class RewardModel:
-    """Cross-fitted per-arm reward models: model ``f`` never saw the events of fold ``f``.
+    """Cross-fitted reward models: model ``f`` never saw the events of fold ``f``.
 
     Attributes:
-        kind: ``"ridge"`` (``q = theta . phi``) or ``"logistic"`` (``q = sigmoid(theta . phi)``).
-        theta: ``(folds, K, d + 1)``, the coefficients of model ``f`` for arm ``a``; the last one
-            is the intercept.
-        hessian: ``(folds, K, d + 1, d + 1)``, the penalised Hessian of each model's objective
-            (ridge: ``A + ridge P``; logistic: at the last Newton iterate), the "bread" of its
-            sandwich covariance.
-        trained: ``(folds, K)``, whether arm ``a`` had events outside fold ``f``.
-        fallback: ``(folds,)``, the mean reward outside fold ``f``, what model ``f`` predicts for
-            an arm it has no events of.
-        context_shape: ``None``, ``(d,)`` or ``(K, d)``: the contexts it was fitted on.
+        kind: ``"ridge"`` (``q = eta``) or ``"logistic"`` (``q = sigmoid(eta)``).
+        structure: ``"per_arm"`` or ``"pooled"`` (see the module docstring).
+        theta: ``(folds, K, p)``, the coefficients of model ``f`` on arm ``a``'s features
+            ``[x, slot, 1]`` (for the pooled model, its shared coefficients, and the arm's
+            offset plus the intercept as the last).
+        hessian: the penalized Hessian of each model's objective (ridge: ``A + penalty``;
+            logistic: at the last Newton iterate), the "bread" of its sandwich covariance:
+            ``(folds, K, p, p)`` per arm, ``(folds, P, P)`` pooled.
+        constant: ``(folds, K)``, NaN where model ``f`` predicts arm ``a``; else the constant it
+            predicts instead (the mean reward of its training events for an arm it has no
+            events of, or the 0 or 1 of training rewards that are all 0 or all 1).
+        counts: ``(folds, K)``, the training events of model ``f`` that played arm ``a``.
+        fold_means: ``(folds,)``, the mean reward of model ``f``'s training events: the held-out
+            constant predictor its error is compared with.
+        feature_shape: ``None``, ``(d,)`` or ``(K, d)``: the contexts it was fitted on.
+        n_slots: the width of the slots' one-hot code (0: none).
+        fold_seed: the seed of the fold assignment.
     """
 
     kind: RewardModelKind
+    structure: Structure
     theta: FloatArray
     hessian: FloatArray
-    trained: BoolArray
-    fallback: FloatArray
-    context_shape: tuple[int, ...] | None
+    constant: FloatArray
+    counts: IntArray
+    fold_means: FloatArray
+    feature_shape: tuple[int, ...] | None
+    n_slots: int
+    fold_seed: int
 
     @property
     def folds(self) -> int:
@@ -137,11 +150,21 @@ class RewardModel:
     def n_arms(self) -> int:
         return int(self.theta.shape[1])
 
+    @property
+    def trained(self) -> BoolArray:
+        """``(folds, K)``: where the model predicts (not a constant)."""
+        trained: BoolArray = np.isnan(self.constant)
+        return trained
+
+    def folds_of(self, chunk: LoggedEvents) -> IntArray:
+        """The fold of every event of ``chunk``."""
+        return assign_folds(chunk.hashes(), self.folds, self.fold_seed)
+
     def predict(self, chunk: LoggedEvents, folds: IntArray | None = None) -> FloatArray:
         """``q_hat(x_i, a)`` of every event and arm, ``(n, K)``, each event by the model of its
         fold (the one that did not see it). ``folds``: the events' folds, if already known."""
-        fold = assign_folds(chunk.event_ids, self.folds) if folds is None else folds
-        x = _contexts(chunk, self.context_shape, self.n_arms)
+        fold = self.folds_of(chunk) if folds is None else folds
+        x = features(chunk, self.feature_shape, self.n_slots, self.n_arms)
         intercept = self.theta[:, :, -1]
         if x is None:
             eta: FloatArray = intercept[fold]
@@ -160,27 +183,82 @@ class RewardModel:
                 np.copyto(eta, every[:, f] + intercept[f], where=(fold == f)[:, None])
         q = _mean(eta, self.kind)
         if not self.trained.all():
-            q = np.where(self.trained[fold], q, self.fallback[fold][:, None])
+            q = np.where(self.trained[fold], q, self.constant[fold])
         return q
+
+    def solve(self, g: FloatArray) -> FloatArray:
+        """``H^-1 g`` for a gradient ``g`` ``(folds, K, p)`` with respect to each model's
+        coefficients on each arm's features, in the same per-arm form (0 where the model
+        predicts a constant)."""
+        g = np.where(self.trained[..., None], g, 0.0)
+        if self.structure == "per_arm":
+            return _solve(self.hessian, g, self.trained)
+        pooled = _solve(self.hessian, _pool_vector(g), np.all(self.trained, axis=1))
+        return np.where(self.trained[..., None], _unpool(pooled, self.n_arms), 0.0)
+
+    def small_sample_factors(self) -> FloatArray:
+        """``(folds, K)``: MacKinnon and White's HC1 factor ``m / (m - p)`` of each model (``m``
+        training events, ``p`` coefficients; per arm for per-arm models)."""
+        if self.structure == "per_arm":
+            m, p = self.counts.astype(np.float64), self.theta.shape[2]
+        else:
+            m = np.repeat(self.counts.sum(axis=1, keepdims=True), self.n_arms, axis=1)
+            m, p = m.astype(np.float64), self.hessian.shape[-1]
+        factors: FloatArray = np.where(m > p, m / np.maximum(m - p, 1.0), 1.0)
+        return factors
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "structure": self.structure,
+            "folds": self.folds,
+            "fold_seed": self.fold_seed,
+        }
+
+
+@dataclass(frozen=True)
+class SuppliedPredictions:
+    """Reward predictions the user supplied (Open Bandit Pipeline's
+    ``estimated_rewards_by_reg_model``): the arm column ``column`` of the log, ``(n, K)``."""
+
+    column: str
+
+    def predict(self, chunk: LoggedEvents, folds: IntArray | None = None) -> FloatArray:
+        try:
+            return chunk.arm_columns[self.column]
+        except KeyError:
+            raise ValueError(
+                f"the log has no arm column {self.column!r} of reward predictions"
+            ) from None
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "supplied", "column": self.column}
+
+
+Predictions = RewardModel | SuppliedPredictions
 
 
 def fit_reward_model(
     source: Callable[[], Iterable[LoggedEvents]],
     kind: RewardModelKind = "ridge",
     *,
+    structure: Structure = "per_arm",
     folds: int = 2,
     ridge: float = 1.0,
+    fold_seed: int = 0,
     iterations: int = LOGISTIC_ITERATIONS,
     progress: Callable[[int], None] | None = None,
 ) -> RewardModel:
-    """Fit the cross-fitted per-arm reward models on the log ``source()`` yields, streamed.
+    """Fit the cross-fitted reward models on the log ``source()`` yields, streamed.
 
     Parameters:
         source: each call starts a fresh pass over the log: one pass for ``"ridge"``, one per
             Newton iteration (at most ``iterations``) for ``"logistic"``.
         kind: ``"ridge"`` or ``"logistic"`` (rewards in [0, 1]).
+        structure: ``"per_arm"`` or ``"pooled"``.
         folds: number of cross-fitting folds, at least 2.
-        ridge: the L2 penalty ``lambda > 0``.
+        ridge: the L2 penalty ``lambda > 0`` of every coefficient but the intercepts.
+        fold_seed: seed of the fold assignment.
         iterations: Newton passes at most for ``"logistic"``.
         progress: called with the number of events of each chunk read, in every pass.
 
@@ -189,32 +267,143 @@ def fit_reward_model(
     """
     if kind not in REWARD_MODELS:
         raise ValueError(f"unknown reward model {kind!r}; expected one of {list(REWARD_MODELS)}")
+    if structure not in STRUCTURES:
+        raise ValueError(
+            f"unknown reward model structure {structure!r}; expected one of {list(STRUCTURES)}"
+        )
     check_folds(folds)
     if not ridge > 0.0:
         raise ValueError(f"ridge must be positive, got {ridge}")
     if iterations < 1:
         raise ValueError(f"iterations must be at least 1, got {iterations}")
+    stats = _pass(source, folds, fold_seed, None, kind, progress)
+    fit = _Fit(kind, structure, ridge, folds, stats.n_arms, stats.n_features)
     if kind == "ridge":
-        stats = _pass(source, folds, None, kind, progress)
-        penalty = _penalty(stats.n_features, ridge, intercept_penalty=0.0)
-        hessian = stats.outside(stats.A) + penalty
-        theta = _solve(hessian, stats.outside(stats.b), stats.trained())
-    else:
-        theta = np.zeros(0)
-        for _ in range(iterations):
-            stats = _pass(source, folds, theta if theta.size else None, kind, progress)
-            if not theta.size:
-                theta = np.zeros((folds, stats.n_arms, stats.n_features))
-            penalty = _penalty(stats.n_features, ridge, intercept_penalty=ridge)
-            hessian = stats.outside(stats.A) + penalty
-            gradient = stats.outside(stats.b) - np.einsum("ij,fkj->fki", penalty, theta)
-            step = _solve(hessian, gradient, stats.trained())  # Newton's step
-            theta = theta + step
+        coefficients, hessian = fit.newton_step(stats, fit.start())
+    else:  # Newton's method from 0, each step one more pass at the new coefficients
+        coefficients = fit.start()
+        for iteration in range(iterations):
+            if iteration:
+                stats = _pass(source, folds, fold_seed, fit.per_arm(coefficients), kind, progress)
+            step, hessian = fit.newton_step(stats, coefficients)
+            coefficients = coefficients + step
             if np.abs(step).max(initial=0.0) <= LOGISTIC_TOLERANCE:
                 break
+    theta = fit.per_arm(coefficients)
     return RewardModel(
-        kind, theta, hessian, stats.trained(), stats.mean_reward(), stats.context_shape
+        kind,
+        structure,
+        theta,
+        hessian,
+        fit.constants(stats),
+        stats.outside(stats.counts),
+        stats.fold_means(),
+        stats.feature_shape,
+        stats.n_slots,
+        fold_seed,
     )
+
+
+@dataclass
+class _Fit:
+    """The solves of one fit. The coefficients are in the structure's own form: per arm
+    ``(folds, K, p)``, pooled ``(folds, P)`` (see :func:`_pool_matrix`)."""
+
+    kind: RewardModelKind
+    structure: Structure
+    ridge: float
+    folds: int
+    n_arms: int
+    n_features: int
+
+    def start(self) -> FloatArray:
+        K, p = self.n_arms, self.n_features
+        return np.zeros((self.folds, K, p) if self.structure == "per_arm" else (self.folds, p + K))
+
+    def per_arm(self, coefficients: FloatArray) -> FloatArray:
+        """The coefficients on each arm's features ``[x, 1]``, ``(folds, K, p)``."""
+        if self.structure == "per_arm":
+            return coefficients
+        return _unpool(coefficients, self.n_arms)
+
+    def newton_step(
+        self, stats: _FoldStatistics, coefficients: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """The step from ``coefficients`` to the minimum of the quadratic model of the penalized
+        objective at them (ridge: its exact minimum, from 0), and the penalized Hessian."""
+        A, b = stats.training(stats.A), stats.training(stats.b)
+        active = np.isnan(self.constants(stats))
+        if self.structure == "per_arm":
+            penalty = _penalty(stats.n_features, self.ridge)
+            hessian = A + np.diag(penalty)
+            return _solve(hessian, b - penalty * coefficients, active), hessian
+        penalty = _penalty(stats.n_features + stats.n_arms, self.ridge)
+        hessian = _pool_matrix(A) + np.diag(penalty)
+        gradient = _pool_vector(b) - penalty * coefficients
+        return _solve(hessian, gradient, np.all(active, axis=1)), hessian
+
+    def constants(self, stats: _FoldStatistics) -> FloatArray:
+        """What each model predicts for the arms it cannot fit (NaN where it fits)."""
+        counts, sums = stats.outside(stats.counts), stats.outside(stats.reward_sums)
+        means = stats.fold_means()
+        constant = np.full(counts.shape, np.nan)
+        if self.structure == "per_arm":
+            n, s = counts, sums
+            constant = np.where(counts == 0, means[:, None], constant)
+        else:  # one model over all arms
+            n = np.repeat(counts.sum(1, keepdims=True), counts.shape[1], axis=1)
+            s = np.repeat(sums.sum(1, keepdims=True), counts.shape[1], axis=1)
+            constant = np.where(n == 0, means[:, None], constant)
+        if self.kind == "logistic":  # all 0 or all 1: the unpenalized optimum is at infinity
+            degenerate = (n > 0) & ((s == 0) | (s == n))
+            constant = np.where(degenerate, s / np.maximum(n, 1), constant)
+        return constant
+
+
+def _penalty(size: int, ridge: float) -> FloatArray:
+    """The diagonal of the penalty: every coefficient but the intercept (the last)."""
+    diagonal = np.full(size, ridge)
+    diagonal[-1] = 0.0
+    return diagonal
+
+
+# -- the pooled model's coefficients -----------------------------------------------------------
+# beta = [theta_x (d), b (K), c]: arm a's features [x, 1] map to theta_x, and their 1 to both
+# b_a and c (E_a below). Its per-arm form is theta_a = [theta_x, b_a + c].
+
+
+def _pool_matrix(A: FloatArray) -> FloatArray:
+    """``sum_a E_a A_a E_a^T``: per-arm ``(F, K, p, p)`` statistics as the pooled ``(F, P, P)``."""
+    F, K, p, _ = A.shape
+    d = p - 1
+    P = d + K + 1
+    H = np.zeros((F, P, P))
+    arms = np.arange(K)
+    H[:, :d, :d] = A[:, :, :d, :d].sum(1)
+    cross = A[:, :, :d, d]  # (F, K, d): features times the constant, per arm
+    H[:, :d, d : d + K] = cross.transpose(0, 2, 1)
+    H[:, d : d + K, :d] = cross
+    H[:, :d, -1] = H[:, -1, :d] = cross.sum(1)
+    counts = A[:, :, d, d]  # (F, K)
+    H[:, d + arms, d + arms] = counts
+    H[:, d : d + K, -1] = H[:, -1, d : d + K] = counts
+    H[:, -1, -1] = counts.sum(1)
+    return H
+
+
+def _pool_vector(g: FloatArray) -> FloatArray:
+    """``sum_a E_a g_a``: per-arm ``(F, K, p)`` as pooled ``(F, P)``."""
+    d = g.shape[2] - 1
+    return np.concatenate([g[:, :, :d].sum(1), g[:, :, d], g[:, :, d].sum(1, keepdims=True)], 1)
+
+
+def _unpool(beta: FloatArray, K: int) -> FloatArray:
+    """``E_a^T beta`` for every arm: pooled ``(F, P)`` in per-arm form ``(F, K, p)``."""
+    d = beta.shape[1] - K - 1
+    per_arm = np.empty((beta.shape[0], K, d + 1))
+    per_arm[:, :, :d] = beta[:, None, :d]
+    per_arm[:, :, d] = beta[:, d : d + K] + beta[:, -1:]
+    return per_arm
 
 
 class ModelUncertainty:
@@ -230,8 +419,8 @@ class ModelUncertainty:
     different folds share training events once there are more than 2 folds). The delta method
     then adds ``sum_a sum_{f,f'} g_{f,a}^T Cov(theta_{f,a}, theta_{f',a}) g_{f',a}`` to the
     variance of the per-event contributions, which alone treat ``q_hat`` as known and make the
-    interval too narrow. Both sums are accumulated chunk by chunk in the estimator's final pass
-    (memory ``O(folds^2 K d^2)``).
+    interval too narrow. Both sums are accumulated chunk by chunk in the estimators' pass (memory
+    ``O(folds^2 K d^2)``); the pooled model's covariance is assembled from the same per-arm sums.
 
     References:
         Peter J. Huber. "The behavior of maximum likelihood estimates under nonstandard
@@ -247,14 +436,15 @@ class ModelUncertainty:
         F, K, p = model.theta.shape
         self.G = np.zeros((F, K, p))
         self.M = np.zeros((F, F, K, p, p))
-        self.counts = np.zeros((F, K))
+        self.n = 0
 
     def add(self, chunk: LoggedEvents, fold: IntArray, pi: FloatArray, q: FloatArray) -> None:
         """Add a chunk: its target probabilities ``pi`` and predictions ``q``, both ``(n, K)``."""
-        model, n = self.model, len(chunk)
-        if not n:
+        model = self.model
+        if not len(chunk):
             return
-        x = _contexts(chunk, model.context_shape, model.n_arms)
+        self.n += len(chunk)
+        x = features(chunk, model.feature_shape, model.n_slots, model.n_arms)
         s = pi if model.kind == "ridge" else pi * q * (1.0 - q)  # pi_e(a|x) dq/d(theta . phi)
         for f in range(model.folds):
             rows = fold == f
@@ -268,9 +458,8 @@ class ModelUncertainty:
         Z = _chosen_features(chunk, x, extra=chunk.rewards)
         for g, a, block in _groups(fold, chunk.arms, model.folds, model.n_arms, Z):
             S, y = block[:, :p], block[:, p]
-            self.counts[g, a] += len(block)
             others = [f for f in range(model.folds) if f != g]  # the models that train on fold g
-            e = {f: y - _mean(_matvec(S, model.theta[f, a]), model.kind) for f in others}
+            e = {f: y - _mean(matvec(S, model.theta[f, a]), model.kind) for f in others}
             for f in others:
                 for f2 in others:
                     if f2 >= f:
@@ -281,17 +470,107 @@ class ModelUncertainty:
 
     def variance(self) -> float:
         """The variance of ``V_DM`` due to ``q_hat`` (NaN before any event)."""
-        model = self.model
-        n = float(self.counts.sum())
-        if not n:
+        if not self.n:
             return float("nan")
-        p = model.theta.shape[2]
-        outside = (~np.eye(model.folds, dtype=bool)).astype(np.float64)
-        m = outside @ self.counts  # (F, K) training events of each model and arm
-        hc1 = np.where(m > p, m / np.maximum(m - p, 1.0), 1.0)
-        g = np.where(model.trained[..., None], self.G / n, 0.0)
-        u = _solve(model.hessian, g, model.trained) * np.sqrt(hc1)[..., None]
+        u = self.model.solve(self.G / self.n)
+        u *= np.sqrt(self.model.small_sample_factors())[..., None]
         return float(np.einsum("fki,fhkij,hkj->", u, self.M, u))
+
+
+# -- how good the model is ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ModelReport:
+    """The reward model's error on the log next to a constant predictor's.
+
+    Attributes:
+        model: what the model is (kind, structure, folds, fold seed; or the supplied column).
+        held_out: whether each event's error is from a model that never saw it (cross-fitted);
+            supplied predictions are compared in-sample, with the log's own mean reward.
+        events: the events compared.
+        rmse: the root mean squared error of ``q_hat(x_i, a_i)`` against ``r_i``.
+        constant_rmse: the same for the constant predictor (the mean reward of the training
+            folds; in-sample, the log's mean reward).
+        mean_prediction, mean_reward: the mean of ``q_hat(x_i, a_i)`` and of ``r_i``: a
+            calibrated model has them close, however rare the rewards.
+        warnings: when the model predicts no better than the constant, or is miscalibrated.
+    """
+
+    model: dict[str, Any]
+    held_out: bool
+    events: int
+    rmse: float
+    constant_rmse: float
+    mean_prediction: float
+    mean_reward: float
+    warnings: tuple[str, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class ModelCheck:
+    """The sums behind a :class:`ModelReport`, accumulated in the estimators' pass."""
+
+    def __init__(self, model: Predictions) -> None:
+        self.model = model
+        self.n = 0
+        self.squared_error = self.constant_error = 0.0
+        self.prediction_sum = self.reward_sum = self.reward_squares = 0.0
+
+    def add(self, chunk: LoggedEvents, q: FloatArray, fold: IntArray | None) -> None:
+        r = chunk.rewards
+        q_a = _chosen(q, chunk.arms)
+        self.n += len(r)
+        residual = r - q_a
+        self.squared_error += float(residual @ residual)
+        self.prediction_sum += float(q_a.sum())
+        self.reward_sum += float(r.sum())
+        self.reward_squares += float(r @ r)
+        if isinstance(self.model, RewardModel) and fold is not None:
+            constant = r - self.model.fold_means[fold]
+            self.constant_error += float(constant @ constant)
+
+    def report(self) -> ModelReport:
+        n = self.n
+        held_out = isinstance(self.model, RewardModel)
+        if not n:
+            nan = math.nan
+            return ModelReport(self.model.describe(), held_out, 0, nan, nan, nan, nan, ())
+        mean_reward = self.reward_sum / n
+        if held_out:
+            constant_rmse = math.sqrt(self.constant_error / n)
+        else:
+            constant_rmse = math.sqrt(max(self.reward_squares / n - mean_reward**2, 0.0))
+        rmse = math.sqrt(self.squared_error / n)
+        mean_prediction = self.prediction_sum / n
+        found = []
+        where = "held out" if held_out else "on the log"
+        if not rmse < constant_rmse:
+            found.append(
+                f"The reward model predicts no better than a constant ({where}: RMSE "
+                f"{rmse:.4g} against {constant_rmse:.4g}): DM is then no better than the mean "
+                "reward, and DR's correction does all the work (try another reward model, or "
+                "features that explain the reward)."
+            )
+        se = math.sqrt(max(self.reward_squares / n - mean_reward**2, 0.0) / n)
+        gap = abs(mean_prediction - mean_reward)
+        if gap > 3.0 * se and gap > 0.1 * abs(mean_reward):
+            found.append(
+                f"The reward model is not calibrated: its mean prediction {mean_prediction:.4g} "
+                f"is far from the mean reward {mean_reward:.4g} ({where}), so DM is biased."
+            )
+        return ModelReport(
+            self.model.describe(),
+            held_out,
+            n,
+            rmse,
+            constant_rmse,
+            mean_prediction,
+            mean_reward,
+            tuple(found),
+        )
 
 
 # -- streamed sufficient statistics ------------------------------------------------------------
@@ -306,9 +585,10 @@ class _FoldStatistics:
 
     A: FloatArray
     b: FloatArray
-    counts: IntArray
-    reward_sums: FloatArray
-    context_shape: tuple[int, ...] | None
+    counts: IntArray  # (g, a)
+    reward_sums: FloatArray  # (g, a)
+    feature_shape: tuple[int, ...] | None
+    n_slots: int
 
     @property
     def n_arms(self) -> int:
@@ -318,22 +598,25 @@ class _FoldStatistics:
     def n_features(self) -> int:
         return int(self.A.shape[3])
 
-    def outside(self, per_fold: FloatArray) -> FloatArray:
-        """For each model ``f``, the sum of ``per_fold[f, g]`` over the folds ``g != f``."""
-        outside = (~np.eye(per_fold.shape[0], dtype=bool)).astype(np.float64)
-        total: FloatArray = np.einsum("fg,fg...->f...", outside, per_fold)
+    def training(self, per_model_and_fold: FloatArray) -> FloatArray:
+        """For each model ``f``, the sum of ``per_model_and_fold[f, g]`` (statistics at model
+        ``f``'s coefficients) over the folds ``g != f`` it trains on."""
+        folds = per_model_and_fold.shape[0]
+        outside = (~np.eye(folds, dtype=bool)).astype(np.float64)
+        total: FloatArray = np.einsum("fg,fg...->f...", outside, per_model_and_fold)
         return total
 
-    def trained(self) -> BoolArray:
-        """``(folds, K)``: whether model ``f`` has events of arm ``a``."""
-        outside = ~np.eye(self.counts.shape[0], dtype=bool)
-        trained: BoolArray = (outside.astype(np.int64) @ self.counts) > 0
-        return trained
+    def outside(self, per_fold: NDArray[Any]) -> NDArray[Any]:
+        """For each model ``f``, the sum of ``per_fold[g]`` over the folds ``g != f``."""
+        folds = per_fold.shape[0]
+        outside = (~np.eye(folds, dtype=bool)).astype(per_fold.dtype)
+        total: NDArray[Any] = np.einsum("fg,g...->f...", outside, per_fold)
+        return total
 
-    def mean_reward(self) -> FloatArray:
+    def fold_means(self) -> FloatArray:
         """``(folds,)``: the mean reward of model ``f``'s training events (NaN if none)."""
-        outside = (~np.eye(self.counts.shape[0], dtype=bool)).astype(np.float64)
-        n, total = outside @ self.counts.sum(axis=1), outside @ self.reward_sums
+        n = self.outside(self.counts).sum(1).astype(np.float64)
+        total = self.outside(self.reward_sums).sum(1)
         mean: FloatArray = np.divide(total, n, out=np.full_like(total, np.nan), where=n > 0)
         return mean
 
@@ -341,6 +624,7 @@ class _FoldStatistics:
 def _pass(
     source: Callable[[], Iterable[LoggedEvents]],
     folds: int,
+    fold_seed: int,
     theta: FloatArray | None,
     kind: RewardModelKind,
     progress: Callable[[int], None] | None,
@@ -351,41 +635,50 @@ def _pass(
     for chunk in source():
         if stats is None:
             shape = None if chunk.contexts is None else tuple(chunk.contexts.shape[1:])
-            stats = _empty_statistics(folds, chunk.n_arms, shape)
+            slots = len(chunk.slot_names) if len(chunk.slot_names) > 1 else 0
+            stats = _empty_statistics(folds, chunk.n_arms, shape, slots)
         if len(chunk):
-            _accumulate(stats, chunk, theta, kind)
+            _accumulate(stats, chunk, fold_seed, theta, kind)
         if progress is not None:
             progress(len(chunk))
-    return _empty_statistics(folds, 0, None) if stats is None else stats
+    return _empty_statistics(folds, 0, None, 0) if stats is None else stats
 
 
-def _empty_statistics(folds: int, K: int, shape: tuple[int, ...] | None) -> _FoldStatistics:
-    p = 1 + (0 if shape is None else shape[-1])
+def _empty_statistics(
+    folds: int, K: int, shape: tuple[int, ...] | None, n_slots: int
+) -> _FoldStatistics:
+    p = 1 + (0 if shape is None else shape[-1]) + n_slots
     return _FoldStatistics(
         A=np.zeros((folds, folds, K, p, p)),
         b=np.zeros((folds, folds, K, p)),
         counts=np.zeros((folds, K), dtype=np.int64),
-        reward_sums=np.zeros(folds),
-        context_shape=shape,
+        reward_sums=np.zeros((folds, K)),
+        feature_shape=shape,
+        n_slots=n_slots,
     )
 
 
 def _accumulate(
-    stats: _FoldStatistics, chunk: LoggedEvents, theta: FloatArray | None, kind: RewardModelKind
+    stats: _FoldStatistics,
+    chunk: LoggedEvents,
+    fold_seed: int,
+    theta: FloatArray | None,
+    kind: RewardModelKind,
 ) -> None:
     folds, K = stats.counts.shape
     if chunk.n_arms != K:
         raise ValueError(f"the log's chunks have different numbers of arms ({K}, {chunk.n_arms})")
-    x = _contexts(chunk, stats.context_shape, K)
+    x = features(chunk, stats.feature_shape, stats.n_slots, K)
     r = chunk.rewards
     if kind == "logistic" and not (r.min() >= 0.0 and r.max() <= 1.0):
         raise ValueError(
             "reward_model='logistic' needs rewards in [0, 1]; this log's rewards range over "
             f"[{r.min():g}, {r.max():g}] (use reward_model='ridge')"
         )
-    fold = assign_folds(chunk.event_ids, folds)
-    stats.counts += np.bincount(fold * K + chunk.arms, minlength=folds * K).reshape(folds, K)
-    stats.reward_sums += np.bincount(fold, weights=r, minlength=folds)
+    fold = assign_folds(chunk.hashes(), folds, fold_seed)
+    key = fold * K + chunk.arms
+    stats.counts += np.bincount(key, minlength=folds * K).reshape(folds, K)
+    stats.reward_sums += np.bincount(key, weights=r, minlength=folds * K).reshape(folds, K)
     p = stats.n_features
     # [phi, r] sorted by (fold, arm): each group's statistics are one product of a contiguous
     # block with itself, A = S^T S and b = S^T y in one.
@@ -401,9 +694,9 @@ def _accumulate(
             if f == g:  # model f never sees fold f
                 continue
             if theta is not None:  # logistic: IRLS weights at model f's coefficients
-                mean = _sigmoid(_matvec(S, theta[f, a]))
+                mean = _sigmoid(matvec(S, theta[f, a]))
                 A = thin_matmul((S * (mean * (1.0 - mean))[:, None]).T, S)
-                b = _matvec(S.T, y - mean)
+                b = matvec(S.T, y - mean)
             stats.A[f, g, a] += A
             stats.b[f, g, a] += b
 
@@ -439,53 +732,19 @@ def _chosen_features(
     return phi
 
 
-#: OpenBLAS runs a product on several threads once ``m n k`` exceeds 2^18 (65536 times its
-#: GEMM_MULTITHREAD_THRESHOLD). The products here are thin (a few dozen columns) and memory-bound,
-#: so threads gain little, and on a busy machine a thread waiting for a core stalls the product
-#: several times over: :func:`thin_matmul` computes them in pieces below that size.
-SINGLE_THREAD_PRODUCT = 2**18
+def _chosen(values: FloatArray, arms: IntArray) -> FloatArray:
+    chosen: FloatArray = values[np.arange(len(arms)), arms]
+    return chosen
 
 
-def thin_matmul(A: FloatArray, B: FloatArray) -> FloatArray:
-    """``A @ B`` in pieces of at most :data:`SINGLE_THREAD_PRODUCT` multiply-adds: blocks of the
-    rows of ``A`` if it is tall, else blocks of the shared dimension (whose products add up)."""
-    (m, k), n = A.shape, B.shape[1]
-    if m * n * k <= SINGLE_THREAD_PRODUCT:
-        product: FloatArray = A @ B
-        return product
-    if m >= k:  # tall A: blocks of rows
-        step = max(1, SINGLE_THREAD_PRODUCT // (n * k))
-        out = np.empty((m, n))
-        for start in range(0, m, step):
-            np.matmul(A[start : start + step], B, out=out[start : start + step])
-        return out
-    step = max(1, SINGLE_THREAD_PRODUCT // (m * n))
-    total = np.zeros((m, n))
-    for start in range(0, k, step):
-        total += A[:, start : start + step] @ B[start : start + step]
-    return total
-
-
-def _matvec(A: FloatArray, v: FloatArray) -> FloatArray:
-    """``A @ v`` without BLAS, whose matrix-vector product also starts threads early."""
-    product: FloatArray = np.einsum("ij,j->i", A, v)
-    return product
-
-
-def _solve(hessian: FloatArray, gradient: FloatArray, trained: BoolArray) -> FloatArray:
-    """``hessian^-1 gradient`` for every model and arm; 0 for arms without training events
-    (their predictions come from the fallback)."""
+def _solve(hessian: FloatArray, gradient: FloatArray, active: BoolArray) -> FloatArray:
+    """``hessian^-1 gradient`` for every model and arm; 0 where not ``active`` (those arms'
+    predictions are constants)."""
     eye = np.eye(hessian.shape[-1])
-    safe = np.where(trained[..., None, None], hessian, eye)
+    safe = np.where(active[..., None, None], hessian, eye)
     solution = np.linalg.solve(safe, gradient[..., None])[..., 0].astype(np.float64)
-    solution[~trained] = 0.0
+    solution[~active] = 0.0
     return solution
-
-
-def _penalty(n_features: int, ridge: float, intercept_penalty: float) -> FloatArray:
-    diagonal = np.full(n_features, ridge)
-    diagonal[-1] = intercept_penalty
-    return np.diag(diagonal)
 
 
 def _mean(eta: FloatArray, kind: RewardModelKind) -> FloatArray:
@@ -497,8 +756,11 @@ def _sigmoid(z: FloatArray) -> FloatArray:
     return p
 
 
-def _contexts(chunk: LoggedEvents, shape: tuple[int, ...] | None, n_arms: int) -> FloatArray | None:
-    """The chunk's contexts, checked against the shape the model was fitted on."""
+def features(
+    chunk: LoggedEvents, shape: tuple[int, ...] | None, n_slots: int, n_arms: int
+) -> FloatArray | None:
+    """The reward model's features of every event: its context (checked against the shape the
+    model was fitted on), followed by a one-hot code of its slot when ``n_slots > 1``."""
     x = chunk.contexts
     found = None if x is None else tuple(x.shape[1:])
     if found != shape:
@@ -507,7 +769,23 @@ def _contexts(chunk: LoggedEvents, shape: tuple[int, ...] | None, n_arms: int) -
         raise ValueError(f"per-arm contexts must have one row per arm ({n_arms}), got {x.shape}")
     if x is not None and x.ndim not in (2, 3):
         raise ValueError(f"contexts must have shape (n, d) or (n, K, d), got {x.shape}")
-    return x
+    if not n_slots:
+        return x
+    if chunk.slots is None:
+        raise ValueError("the reward model was fitted on slots, but these events have none")
+    if len(chunk) and chunk.slots.max() >= n_slots:
+        raise ValueError(
+            f"slot {chunk.slot_names[int(chunk.slots.max())]!r} was not in the log's first "
+            "chunk, which fixed the slots: read the log from its Parquet conversion, which knows "
+            "them all"
+        )
+    code = np.zeros((len(chunk), n_slots))
+    code[np.arange(len(chunk)), chunk.slots] = 1.0
+    if x is None:
+        return code
+    if x.ndim == 2:
+        return np.hstack([x, code])
+    return np.concatenate([x, np.broadcast_to(code[:, None], (len(x), n_arms, n_slots))], axis=2)
 
 
 def check_folds(folds: int) -> None:

@@ -85,8 +85,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sdm_core.dp import policy_evaluation, q_values
+from sdm_core.ope.checks import check_distributions, check_names
 from sdm_core.ope.estimate import Estimate
-from sdm_core.ope.estimators import check_distributions, check_estimators
 from sdm_core.ope.logs import DONE, FloatArray, IntArray, LogFormatError, LoggedEvents, StrArray
 from sdm_core.ope.reward_model import check_folds
 from sdm_core.ope.uncertainty import (
@@ -150,6 +150,43 @@ def estimate_sessions(
     return {name: run.estimate(name) for name in names}
 
 
+def observed_return(
+    source: Callable[[], Iterable[LoggedEvents]],
+    *,
+    n_states: int,
+    n_arms: int,
+    gamma: float = 1.0,
+    bootstrap: int = 200,
+    seed: int = 0,
+    progress: Callable[[int], None] | None = None,
+) -> Estimate:
+    """The logging policy's own value on its sessions (``estimator="observed"``): the mean
+    discounted return ``sum_t gamma^t r_t`` of the complete sessions, with the intervals of the
+    estimators (the bootstrap over sessions keyed by their ids)."""
+    tally = _Tally()
+    moments = StreamingMoments(1)
+    resampled = PoissonBootstrap(bootstrap, 1, seed) if bootstrap else None
+    for batch in _complete_sessions(source, (n_states, n_arms), tally, progress):
+        returns = (gamma ** np.arange(batch.rewards.shape[1]) * batch.rewards).sum(1)
+        moments.add(returns[:, None])
+        if resampled is not None:
+            resampled.add(returns[:, None], batch.keys)
+    N = moments.n
+    value = float(moments.mean[0]) if N else float("nan")
+    return Estimate(
+        estimator="observed",
+        value=value,
+        normal_ci=normal_interval(value, standard_error(float(moments.covariance()[0, 0]), N)),
+        bootstrap_ci=None if resampled is None else percentile_interval(resampled.means()[:, 0]),
+        n=N,
+        effective_sample_size=float(N),
+        diagnostics={
+            "sessions": float(N),
+            "sessions_skipped": float(tally.unfinished + tally.no_start),
+        },
+    )
+
+
 def _check_arguments(
     pi: FloatArray, estimators: Sequence[str], n_states: int, gamma: float, folds: int, B: int
 ) -> tuple[str, ...]:
@@ -161,7 +198,7 @@ def _check_arguments(
         raise ValueError(f"gamma must be in [0, 1], got {gamma}")
     check_folds(folds)
     check_bootstrap(B)
-    return check_estimators(estimators, SEQUENTIAL_ESTIMATORS)
+    return check_names(estimators, SEQUENTIAL_ESTIMATORS)
 
 
 # -- Sessions from chunks ----------------------------------------------------------------------

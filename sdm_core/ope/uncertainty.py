@@ -48,8 +48,9 @@ from statistics import NormalDist
 import numpy as np
 from numpy.typing import NDArray
 
+from sdm_core.ope.hashing import seeded, splitmix64
 from sdm_core.ope.logs import FloatArray
-from sdm_core.ope.reward_model import splitmix64, thin_matmul
+from sdm_core.ope.numerics import thin_matmul
 
 #: The normal quantile of a two-sided 95% interval (1.96).
 Z_95 = NormalDist().inv_cdf(0.975)
@@ -108,7 +109,9 @@ class StreamingMoments:
 
     Each block's mean and centred cross-products are merged into the running ones (Chan, Golub
     and LeVeque 1979), which keeps the variance accurate where ``sum x^2 - n mean^2`` would
-    cancel. ``covariance()`` is the sample covariance (``ddof=1``).
+    cancel. ``covariance()`` is the sample covariance (``ddof=1``); with ``diagonal=True`` only
+    its diagonal, the variances, is computed (``c`` dot products per block instead of
+    ``c (c + 1) / 2``), and the rest of it is NaN.
 
     >>> moments = StreamingMoments(1)
     >>> for block in ([[1.0], [2.0]], [[3.0], [4.0], [5.0]]):
@@ -117,10 +120,13 @@ class StreamingMoments:
     (5, [3.0], [[2.5]])
     """
 
-    def __init__(self, columns: int) -> None:
+    def __init__(self, columns: int, *, diagonal: bool = False) -> None:
         self.n = 0
+        self.diagonal = diagonal
         self.mean = np.zeros(columns)
         self.M2 = np.zeros((columns, columns))
+        if diagonal:
+            self.M2[~np.eye(columns, dtype=bool)] = np.nan
 
     def add(self, X: FloatArray | Sequence[FloatArray]) -> None:
         """Merge a block ``(m, c)`` (or its ``c`` columns, each ``(m,)``, which saves a copy)."""
@@ -131,9 +137,10 @@ class StreamingMoments:
         mean = np.array([column.sum() for column in columns]) / m
         centred = [column - mu for column, mu in zip(columns, mean, strict=True)]
         c = len(columns)
-        M2 = np.empty((c, c))
+        M2 = np.full((c, c), np.nan)
         for i in range(c):
-            for j in range(i + 1):  # one dot product each: faster than X.T @ X for few columns
+            for j in range(i, i + 1) if self.diagonal else range(i + 1):
+                # one dot product each: faster than X.T @ X for few columns
                 M2[i, j] = M2[j, i] = np.einsum("i,i->", centred[i], centred[j])
         delta = mean - self.mean
         total = self.n + m
@@ -178,8 +185,7 @@ def poisson_weights(seed: int, keys: NDArray[np.uint64], replicates: int) -> Flo
     about 5000; that one takes its low 16 bits from ``mix(word ^ (its quarter + 1))``. Exact to
     ``2^-32`` per probability.
     """
-    seed_word = splitmix64(np.array([seed % 2**64], dtype=np.uint64))
-    start = splitmix64(np.asarray(keys, dtype=np.uint64) ^ seed_word)
+    start = seeded(keys, seed)
     counters = np.arange(1, (replicates + 3) // 4 + 1, dtype=np.uint64) * _GOLDEN
     words = splitmix64(start[:, None] + counters)
     high = words.view(np.uint16)  # (m, 4 * words)
