@@ -491,18 +491,27 @@ def simulated_log(logger: FloatArray, n: int, seed: int) -> tuple[LoggedEvents, 
     return log, who
 
 
+#: The estimators OBP users reach for besides, as a user gets them (a data-driven lambda).
+MORE_ESTIMATORS = ("clipped_ips", "sndr", "switch_dr", "dr_os")
+
+
 def coverage_run(
-    logger: str, exploration: float, seeds: int, n: int, bootstrap: int = 200
+    logger: str,
+    exploration: float,
+    seeds: int,
+    n: int,
+    bootstrap: int = 200,
+    estimators: tuple[str, ...] = BANDIT_ESTIMATORS,
 ) -> dict[str, dict[str, float]]:
     """Each estimator's normal and bootstrap coverage of the truth, mean error and RMSE."""
     target_policy = linucb(exploration, 3000, seed=12345)
     pi = everyone(target_policy)
     truth = true_value(pi)
     logged = logging_probabilities(logger)
-    estimates: dict[str, list[Estimate]] = {name: [] for name in BANDIT_ESTIMATORS}
+    estimates: dict[str, list[Estimate]] = {name: [] for name in estimators}
     for seed in range(seeds):
         log, who = simulated_log(logged, n, seed)
-        result = estimate_bandit(once(log), rows_target(pi[who]), bootstrap=bootstrap)
+        result = estimate_bandit(once(log), rows_target(pi[who]), estimators, bootstrap=bootstrap)
         for name, estimate in result.items():
             estimates[name].append(estimate)
     summary = {}
@@ -530,8 +539,13 @@ def test_intervals_cover_the_exact_truth_at_their_nominal_rate(
     logs is sqrt(0.95 * 0.05 / 1000) = 0.007 (0.015 at 200 logs), so [0.88, 0.99] allows for
     sampling noise and the normal approximation's slight undercoverage with skewed importance
     weights (0.93-0.97 measured here), yet fails an interval 25% too narrow (it covers 87%) or
-    35% too wide (99.2%)."""
-    summary = coverage_run(logger, exploration, seeds=1000, n=1500)
+    35% too wide (99.2%). The estimators OBP users reach for besides (clipped IPS, SNDR,
+    Switch-DR, DRos, their lambda chosen from the data) are held to the same bounds: the
+    data-driven choice keeps the bias small next to the standard error, and where Switch-DR and
+    DRos lean on the reward model their intervals include its own error, as DM's do."""
+    summary = coverage_run(
+        logger, exploration, seeds=1000, n=1500, estimators=(*BANDIT_ESTIMATORS, *MORE_ESTIMATORS)
+    )
     for name, figures in summary.items():
         assert 0.88 <= figures["normal"] <= 0.99, (name, summary)
         assert 0.88 <= figures["bootstrap"] <= 0.99, (name, summary)

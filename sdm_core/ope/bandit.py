@@ -45,11 +45,10 @@ from sdm_core.ope.estimators import (
     parse_estimators,
 )
 from sdm_core.ope.logs import FloatArray, IntArray, LoggedEvents
+from sdm_core.ope.model_error import CoefficientCovariance, ModelCheck, Sensitivity
 from sdm_core.ope.reward_model import (
     REWARD_MODELS,
     STRUCTURES,
-    ModelCheck,
-    ModelUncertainty,
     Predictions,
     RewardModel,
     RewardModelKind,
@@ -139,14 +138,25 @@ def estimate_bandit(
     model = predictions_for(
         chosen, source, reward_model, structure, folds, ridge, fold_seed, progress
     )
-    run = EstimatorRun(chosen, bootstrap=bootstrap, seed=seed, model=model)
+    covariance = coefficient_covariance(chosen, model)
+    run = EstimatorRun(chosen, bootstrap=bootstrap, seed=seed, model=model, covariance=covariance)
 
     class OneTarget:
         def add(self, chunk: LoggedEvents, q: FloatArray | None, fold: IntArray | None) -> None:
             run.add(chunk, checked_target(target(chunk), chunk), q, fold)
 
-    estimation_pass(source, [OneTarget()], model, progress=progress)
+    estimation_pass(source, [OneTarget()], model, covariance=covariance, progress=progress)
     return run.estimates()
+
+
+def coefficient_covariance(
+    estimators: Sequence[Estimator], model: Predictions | None
+) -> CoefficientCovariance | None:
+    """The covariance of the model's coefficients, if a fitted model's error widens some
+    estimator's interval."""
+    if isinstance(model, RewardModel) and any(e.model_variance for e in estimators):
+        return CoefficientCovariance(model)
+    return None
 
 
 def check_model_options(
@@ -206,10 +216,11 @@ def estimation_pass(
     model: Predictions | None,
     *,
     check: ModelCheck | None = None,
+    covariance: CoefficientCovariance | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> None:
-    """One pass over the log: each chunk's predictions made once, for every consumer, and
-    compared with the rewards in ``check``."""
+    """One pass over the log: each chunk's predictions made once, for every consumer, compared
+    with the rewards in ``check``, and the model's residuals added to ``covariance``."""
     for chunk in source():
         fold = q = None
         if len(chunk) and model is not None:
@@ -217,6 +228,8 @@ def estimation_pass(
             q = model.predict(chunk, fold)
             if check is not None:
                 check.add(chunk, q, fold)
+            if covariance is not None and fold is not None:
+                covariance.add(chunk, fold)
         for consumer in consumers:
             consumer.add(chunk, q, fold)
         if progress is not None:
@@ -254,6 +267,7 @@ class EstimatorRun:
         bootstrap: int,
         seed: int,
         model: Predictions | None,
+        covariance: CoefficientCovariance | None = None,
     ) -> None:
         self.estimators = tuple(estimators)
         self.seed = seed
@@ -267,10 +281,12 @@ class EstimatorRun:
             PoissonBootstrap(bootstrap, int(self.offsets[-1]), seed) if bootstrap else None
         )
         self.uses_model = any(e.uses_model for e in self.estimators)
-        needs_variance = any(e.model_variance for e in self.estimators)
-        self.uncertainty = (
-            ModelUncertainty(model) if isinstance(model, RewardModel) and needs_variance else None
-        )
+        self.covariance = covariance
+        self.sensitivity: Sensitivity | None = None
+        corrections = [e.n_model_weights() for e in self.estimators]
+        if covariance is not None and isinstance(model, RewardModel):
+            self.sensitivity = Sensitivity(model, sum(corrections))
+        self.corrections = np.cumsum([0, *corrections])
         self.n_arms: int | None = None
         self.matched = self.skipped = 0
         self.min_propensity = math.inf
@@ -320,17 +336,26 @@ class EstimatorRun:
         if self.bootstrap is not None:  # each event's weights keyed by its position in the pass
             keys = np.arange(self.n, self.n + len(chunk), dtype=np.uint64)
             self.bootstrap.add(np.column_stack(replicated), keys)
-        if self.uncertainty is not None and fold is not None and q is not None:
-            self.uncertainty.add(chunk, fold, pi, q)
+        if self.sensitivity is not None and fold is not None and q is not None:
+            weights = [w for e in self.estimators for w in e.model_weights(t)]
+            self.sensitivity.add(chunk, fold, pi, q, weights)
         self.weights.add([t.w])
 
     def shared(self) -> Shared:
         n, mean_w = self.n, float(self.weights.mean[0])
         mean_w2 = (float(self.weights.M2[0, 0]) + n * mean_w**2) / n if n else math.nan
-        variance = math.nan
-        if self.uncertainty is not None and n:
-            variance = self.uncertainty.variance()
-        return Shared(n, mean_w if n else math.nan, mean_w2, self.max_weight, variance)
+        return Shared(n, mean_w if n else math.nan, mean_w2, self.max_weight)
+
+    def model_variances(self, j: int) -> list[float]:
+        """The variance the model's error adds to each estimate estimator ``j`` considers."""
+        estimator = self.estimators[j]
+        if self.sensitivity is None or self.covariance is None or not estimator.model_variance:
+            return []
+        gradient, variance = self.sensitivity.gradient, self.covariance.variance
+        first, last = self.corrections[j], self.corrections[j + 1]
+        if first == last:  # DM: its weights are 0
+            return [variance(gradient())]
+        return [variance(gradient(k)) for k in range(first, last)]
 
     def estimates(self) -> dict[str, Estimate]:
         shared = self.shared()
@@ -355,7 +380,9 @@ class EstimatorRun:
             value, se, bootstrap_ci = nan, nan, None if means is None else (nan, nan)
             warnings = ["The log has no events: there is nothing to estimate from."]
             if n:
-                fit = estimator.fit(moments.mean, moments.covariance(), shared)
+                fit = estimator.fit(
+                    moments.mean, moments.covariance(), shared, self.model_variances(j)
+                )
                 value, se = fit.value, standard_error(fit.variance, n)
                 if fit.model_se:
                     se = math.hypot(se, fit.model_se)  # the events' and the model's, independent

@@ -123,7 +123,7 @@ def evaluate_command(
         typer.Option(
             help="Comma-separated estimators: ips,snips,dm,dr,replay (the default for bandit "
             "logs), clipped_ips, sndr, switch_dr, dr_os (their lambda=<number|auto>, "
-            "tuning=slope|mse, delta=...: switch_dr:lambda=auto,tuning=mse); "
+            "tuning=mse|slope, delta=...: switch_dr:lambda=auto,tuning=slope); "
             "pdis,wpdis,pddr for sessions (the default: all)."
         ),
     ] = None,

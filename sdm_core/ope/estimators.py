@@ -34,15 +34,19 @@ IPS and DR again, ``lambda = 0`` (switch, shrinkage) DM.
 Their ``lambda`` is a number, or ``None`` (``"auto"`` in a spec) for a data-driven choice among
 :attr:`~TunedEstimator.lambdas`, as OBP's ``...Tuning`` estimators make it:
 
-- ``tuning="slope"`` (the default, as OBP's): SLOPE (Su, Srinath and Krishnamurthy 2020), in
-  the SLOPE++ form of Tucker and Lee 2021: the candidates sorted by the width of their
-  confidence bound, widest (least biased) first, each kept while its estimate lies within
-  ``cnf_i + (sqrt(6) - 1) cnf_j`` of every one kept before; the last one kept wins. ``cnf`` is
-  the half-width of a one-sided Student-t bound at level ``1 - delta``.
-- ``tuning="mse"``: the candidate of least estimated mean squared error, the variance of the
-  estimate plus the square of a high-probability bound on its bias (Su et al. 2020, section 5):
+- ``tuning="mse"`` (the default): the candidate of least estimated mean squared error, the
+  variance of the estimate plus the square of a high-probability bound on its bias (Su et al.
+  2020, section 5; OBP's ``tuning_method="mse"`` with ``use_bias_upper_bound=True``):
   ``|mean((w - w_hat) e)| + sqrt(2 mean(w^2) log(2/delta) / n) + 2 max(w) log(2/delta) / (3 n)``
   (``e = r`` for clipped IPS).
+- ``tuning="slope"`` (OBP's default): SLOPE (Su, Srinath and Krishnamurthy 2020), in the
+  SLOPE++ form of Tucker and Lee 2021: the candidates sorted by the width of their confidence
+  bound, widest (least biased) first, each kept while its estimate lies within
+  ``cnf_i + (sqrt(6) - 1) cnf_j`` of every one kept before; the last one kept wins. ``cnf`` is
+  the half-width of a one-sided Student-t bound at level ``1 - delta``. SLOPE accepts a bias of
+  up to a few standard errors for a lower variance, which its interval does not show: on
+  simulated logs with an epsilon-greedy logger, SLOPE's clipped IPS covered the truth in 18% to
+  62% of the logs (the MSE choice: 92% to 93%). Prefer ``"mse"`` when the interval matters.
 
 Every candidate's columns are accumulated in the one pass, so the choice costs no second pass;
 the interval is then that of the chosen estimator, as OBP's ``estimate_interval_with_tuning``.
@@ -80,8 +84,8 @@ References:
 
 >>> parse_estimator("switch_dr:lambda=50").candidates, parse_estimator("dr_os").spec
 ((50.0,), 'dr_os')
->>> split_estimators("ips,clipped_ips:lambda=10,tuning=mse,dr")
-['ips', 'clipped_ips:lambda=10,tuning=mse', 'dr']
+>>> split_estimators("ips,clipped_ips:lambda=auto,tuning=slope,dr")
+['ips', 'clipped_ips:lambda=auto,tuning=slope', 'dr']
 """
 
 from __future__ import annotations
@@ -95,7 +99,8 @@ from typing import Any, ClassVar, Literal
 
 import numpy as np
 
-from sdm_core.ope.logs import FloatArray, IntArray, LoggedEvents
+from sdm_core.ope.logs import FloatArray, LoggedEvents
+from sdm_core.ope.numerics import chosen
 
 Tuning = Literal["slope", "mse"]
 #: The candidates of a data-driven ``lambda``: weights above it are clipped, switched, shrunk.
@@ -152,15 +157,13 @@ class Terms:
 
 @dataclass(frozen=True)
 class Shared:
-    """What every estimator of one target and group of events shares: the number of events
-    ``n`` and its importance weights' mean, mean square and maximum, and the variance the
-    reward model's own error adds to DM (NaN without a fitted model)."""
+    """What every estimator of one target and set of events shares: the number of events
+    ``n`` and its importance weights' mean, mean square and maximum."""
 
     n: int
     mean_w: float
     mean_w2: float
     max_w: float
-    model_variance: float
 
 
 @dataclass(frozen=True)
@@ -192,7 +195,9 @@ class Estimator:
     name: ClassVar[str]
     #: Whether it needs a reward model ``q_hat``.
     uses_model: ClassVar[bool] = False
-    #: Whether its interval adds the variance of the reward model's own error (DM's).
+    #: Whether its interval adds the variance of the reward model's own error
+    #: (:mod:`sdm_core.ope.model_error`): its estimate leans on the model where its weights
+    #: are smaller than the importance weights (DM, Switch-DR, DRos).
     model_variance: ClassVar[bool] = False
     #: Whether it weights logged rewards (its effective sample size is then Kong's).
     weighted: ClassVar[bool] = True
@@ -215,8 +220,23 @@ class Estimator:
     def columns(self, t: Terms) -> list[FloatArray]:
         raise NotImplementedError
 
-    def fit(self, mean: FloatArray, covariance: FloatArray, shared: Shared) -> Fit:
-        """By default, the mean of its one column."""
+    def model_weights(self, t: Terms) -> list[FloatArray]:
+        """Its weights ``w_hat`` of the residuals, one column per estimate it considers, for the
+        variance of the model's error (none: DM's weights are 0)."""
+        return []
+
+    def n_model_weights(self) -> int:
+        return 0
+
+    def fit(
+        self,
+        mean: FloatArray,
+        covariance: FloatArray,
+        shared: Shared,
+        model_variances: Sequence[float] = (),
+    ) -> Fit:
+        """By default, the mean of its one column. ``model_variances``: the variance the model's
+        error adds to each estimate it considers (empty without a fitted model)."""
         return Fit(float(mean[0]), float(covariance[0, 0]), lambda means: means[:, 0])
 
     def warnings(self, fit: Fit, shared: Shared) -> list[str]:
@@ -244,7 +264,13 @@ class SNIPS(Estimator):
     def columns(self, t: Terms) -> list[FloatArray]:
         return [t.w, t.wr]
 
-    def fit(self, mean: FloatArray, covariance: FloatArray, shared: Shared) -> Fit:
+    def fit(
+        self,
+        mean: FloatArray,
+        covariance: FloatArray,
+        shared: Shared,
+        model_variances: Sequence[float] = (),
+    ) -> Fit:
         # V = mean(w r) / mean(w); its contributions by the delta method: w (r - V) / mean(w)
         return _ratio(mean, covariance, ratio=1, denominator=0)
 
@@ -260,15 +286,20 @@ class DM(Estimator):
     def columns(self, t: Terms) -> list[FloatArray]:
         return [t.dm]
 
-    def fit(self, mean: FloatArray, covariance: FloatArray, shared: Shared) -> Fit:
-        model_se = math.sqrt(shared.model_variance) if shared.model_variance >= 0 else 0.0
-        extra = {"reward_model_se": model_se} if math.isfinite(shared.model_variance) else {}
+    def fit(
+        self,
+        mean: FloatArray,
+        covariance: FloatArray,
+        shared: Shared,
+        model_variances: Sequence[float] = (),
+    ) -> Fit:
+        model_se = _model_se(model_variances, 0)
         return Fit(
             float(mean[0]),
             float(covariance[0, 0]),
             lambda means: means[:, 0],
-            model_se=model_se if math.isfinite(model_se) else 0.0,
-            diagnostics=extra,
+            model_se=model_se,
+            diagnostics={"reward_model_se": model_se} if model_variances else {},
         )
 
 
@@ -295,9 +326,22 @@ class SNDR(Estimator):
     def columns(self, t: Terms) -> list[FloatArray]:
         return [t.dm, t.w_residual, t.w]
 
-    def fit(self, mean: FloatArray, covariance: FloatArray, shared: Shared) -> Fit:
+    def fit(
+        self,
+        mean: FloatArray,
+        covariance: FloatArray,
+        shared: Shared,
+        model_variances: Sequence[float] = (),
+    ) -> Fit:
         # V = mean(dm) + mean(w e) / mean(w), by the delta method
         return _ratio(mean, covariance, ratio=1, denominator=2, plain=0)
+
+
+def _model_se(model_variances: Sequence[float], j: int) -> float:
+    """The standard error the model's error adds to estimate ``j`` (0 if unknown)."""
+    if not model_variances or not model_variances[j] >= 0.0:
+        return 0.0
+    return math.sqrt(model_variances[j])
 
 
 def _ratio(
@@ -339,14 +383,14 @@ class TunedEstimator(Estimator):
     Attributes:
         lambda_: the tuning parameter, or ``None`` to choose it among ``lambdas``.
         lambdas: the candidates of a data-driven choice.
-        tuning: ``"slope"`` or ``"mse"`` (see the module docstring).
+        tuning: ``"mse"`` or ``"slope"`` (see the module docstring).
         delta: the confidence level ``1 - delta`` of SLOPE's intervals and of the MSE's bias
             bound (OBP's default, 0.1).
     """
 
     lambda_: float | None = None
     lambdas: tuple[float, ...] = CLIP_LAMBDAS
-    tuning: Tuning = "slope"
+    tuning: Tuning = "mse"
     delta: float = 0.1
     #: A sentence's verb and what the modification does, for the warning.
     verb: ClassVar[str]
@@ -377,7 +421,7 @@ class TunedEstimator(Estimator):
             params.append(f"lambda={_number(self.lambda_)}")
         elif self.lambdas != defaults["lambdas"]:
             params.append("lambdas=" + "/".join(_number(value) for value in self.lambdas))
-        if self.lambda_ is None and self.tuning != "slope":
+        if self.lambda_ is None and self.tuning != defaults["tuning"]:
             params.append(f"tuning={self.tuning}")
         if self.lambda_ is None and self.delta != defaults["delta"]:
             params.append(f"delta={_number(self.delta)}")
@@ -417,7 +461,21 @@ class TunedEstimator(Estimator):
             changed.append((w_hat != t.w).astype(np.float64))
         return values + bias + changed
 
-    def fit(self, mean: FloatArray, covariance: FloatArray, shared: Shared) -> Fit:
+    def model_weights(self, t: Terms) -> list[FloatArray]:
+        if not self.model_variance:
+            return []
+        return [self.modified(t.w, lam) for lam in self.candidates]
+
+    def n_model_weights(self) -> int:
+        return len(self.candidates) if self.model_variance else 0
+
+    def fit(
+        self,
+        mean: FloatArray,
+        covariance: FloatArray,
+        shared: Shared,
+        model_variances: Sequence[float] = (),
+    ) -> Fit:
         L = len(self.candidates)
         variances = np.diag(covariance)[:L]
         if not self.tuned:
@@ -427,14 +485,19 @@ class TunedEstimator(Estimator):
         else:
             bias = mean[L : 2 * L]
             best = least_mse(variances, bias, shared, self.delta)
+        model_se = _model_se(model_variances, best)
+        diagnostics = {
+            "lambda": self.candidates[best],
+            "modified_share": float(mean[self.n_columns() - L + best]),
+        }
+        if model_variances:
+            diagnostics["reward_model_se"] = model_se
         return Fit(
             float(mean[best]),
             float(variances[best]),
             lambda means: means[:, best],
-            diagnostics={
-                "lambda": self.candidates[best],
-                "modified_share": float(mean[self.n_columns() - L + best]),
-            },
+            model_se=model_se,
+            diagnostics=diagnostics,
         )
 
     def warnings(self, fit: Fit, shared: Shared) -> list[str]:
@@ -442,7 +505,7 @@ class TunedEstimator(Estimator):
         if not share > MODIFIED_SHARE:
             return []
         return [
-            f"lambda = {_number(fit.diagnostics['lambda'])} {self.verb} the weights of "
+            f"lambda = {_number(fit.diagnostics['lambda'])} {self.verb} "
             f"{100 * share:.3g}% of the events: {self.consequence}."
         ]
 
@@ -451,7 +514,7 @@ class TunedEstimator(Estimator):
 class ClippedIPS(TunedEstimator):
     name = "clipped_ips"
     unsupported = "clipped IPS counts those choices as earning nothing"
-    verb = "clips"
+    verb = "clips the weights of"
     consequence = (
         "a clipped weight counts less of its reward, which biases the estimate toward 0 "
         "(Strehl et al. 2010)"
@@ -471,9 +534,10 @@ class ClippedIPS(TunedEstimator):
 class SwitchDR(TunedEstimator):
     name = "switch_dr"
     uses_model = True
+    model_variance = True
     lambdas: tuple[float, ...] = SWITCH_LAMBDAS
     unsupported = "Switch-DR has only its reward model's guess for them"
-    verb = "switches off the correction of DR for"
+    verb = "switches DR's correction off for"
     consequence = "those events count on the reward model alone, and carry its error"
 
     def base(self, t: Terms) -> FloatArray:
@@ -490,9 +554,10 @@ class SwitchDR(TunedEstimator):
 class DRos(TunedEstimator):
     name = "dr_os"
     uses_model = True
+    model_variance = True
     lambdas: tuple[float, ...] = SHRINKAGE_LAMBDAS
     unsupported = "DRos has only its reward model's guess for them"
-    verb = "shrinks"
+    verb = "shrinks the weights of"
     consequence = "shrinking pulls the estimate toward DM's (Su et al. 2020)"
 
     def base(self, t: Terms) -> FloatArray:
@@ -572,7 +637,7 @@ BANDIT_ESTIMATORS = ("ips", "snips", "dm", "dr")
 
 def parse_estimator(spec: str | Estimator) -> Estimator:
     """An estimator from its spec ``name[:key=value,...]``: ``ips``, ``switch_dr:lambda=100``,
-    ``clipped_ips:lambda=auto,tuning=mse,delta=0.05`` (``lambda``: a number, ``inf`` or
+    ``clipped_ips:lambda=auto,tuning=slope,delta=0.05`` (``lambda``: a number, ``inf`` or
     ``auto``; ``lambdas``: candidates joined by ``/``). A ValueError names what is wrong."""
     if isinstance(spec, Estimator):
         return spec
@@ -653,13 +718,3 @@ def parse_estimators(specs: Sequence[str | Estimator]) -> tuple[Estimator, ...]:
         raise ValueError(f"no estimators asked for; expected some of {list(ESTIMATORS)}")
     parsed = [parse_estimator(item) for item in items]
     return tuple({estimator.spec: estimator for estimator in parsed}.values())
-
-
-def chosen(values: FloatArray, arms: IntArray) -> FloatArray:
-    """``values[i, arms[i]]`` of every row: one flat ``take`` when ``values`` is contiguous."""
-    n, K = values.shape
-    if values.flags.c_contiguous:
-        picked: FloatArray = np.take(values.reshape(-1), np.arange(0, n * K, K) + arms)
-        return picked
-    fancy: FloatArray = values[np.arange(n), arms]
-    return fancy

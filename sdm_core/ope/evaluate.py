@@ -40,16 +40,16 @@ from sdm_core.ope.bandit import (
     EstimatorRun,
     check_model_options,
     checked_target,
+    coefficient_covariance,
     estimation_pass,
 )
 from sdm_core.ope.cache import LogCache, LogView, PerEvent
 from sdm_core.ope.estimate import Estimate, json_safe
 from sdm_core.ope.estimators import BANDIT_ESTIMATORS, ESTIMATORS, Estimator, parse_estimators
 from sdm_core.ope.logs import CHUNK_SIZE, FloatArray, IntArray, LoggedEvents, LogSummary
+from sdm_core.ope.model_error import ModelCheck, ModelReport
 from sdm_core.ope.replay import ReplayRun, check_replayable, replay_draws
 from sdm_core.ope.reward_model import (
-    ModelCheck,
-    ModelReport,
     Predictions,
     RewardModelKind,
     Structure,
@@ -308,7 +308,8 @@ def evaluate_log(
     if reward_predictions is not None:
         predictions = PerEvent.of(reward_predictions)
         predicted = SuppliedPredictions(predictions.column or "reward_predictions")
-        columns.append(predicted.column)
+        if predictions.column is not None:
+            columns.append(predictions.column)
         joins[predicted.column] = predictions
     progress.stage("reading the log", None)
     with LogCache.open(
@@ -443,11 +444,18 @@ class _BanditEvaluation:
             for candidate in self.candidates:
                 check_replayable(candidate)
         model = self.model(view, events)
+        covariance = coefficient_covariance(self.estimators, model)
         block = learning_block(events)
         passes = [
             _CandidatePass(
                 Run(c, block=block, weighted=bool(self.estimators), replay=self.replayed),
-                EstimatorRun(self.estimators, bootstrap=self.bootstrap, seed=self.seed, model=model)
+                EstimatorRun(
+                    self.estimators,
+                    bootstrap=self.bootstrap,
+                    seed=self.seed,
+                    model=model,
+                    covariance=covariance,
+                )
                 if self.estimators
                 else None,
                 ReplayRun(events, bootstrap=self.bootstrap, seed=self.seed, checkpoints=50)
@@ -469,7 +477,12 @@ class _BanditEvaluation:
 
         self.progress.stage(f"estimating {len(passes)} policies", events)
         estimation_pass(
-            view.chunks, [Everyone()], model, check=check, progress=self.progress.advance
+            view.chunks,
+            [Everyone()],
+            model,
+            check=check,
+            covariance=covariance,
+            progress=self.progress.advance,
         )
         reports = [one.report() for one in passes]
         baselines, candidates = reports[: len(self.baselines)], reports[len(self.baselines) :]

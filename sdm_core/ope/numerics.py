@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 SINGLE_THREAD_PRODUCT = 2**18
 
@@ -41,3 +42,13 @@ def matvec(A: FloatArray, v: FloatArray) -> FloatArray:
     """``A @ v`` without BLAS, whose matrix-vector product also starts threads early."""
     product: FloatArray = np.einsum("ij,j->i", A, v)
     return product
+
+
+def chosen(values: FloatArray, arms: IntArray) -> FloatArray:
+    """``values[i, arms[i]]`` of every row: one flat ``take`` when ``values`` is contiguous."""
+    n, K = values.shape
+    if values.flags.c_contiguous:
+        picked: FloatArray = np.take(values.reshape(-1), np.arange(0, n * K, K) + arms)
+        return picked
+    fancy: FloatArray = values[np.arange(n), arms]
+    return fancy

@@ -14,7 +14,7 @@ from rich.text import Text
 
 from sdm_core.ope.estimate import Estimate
 from sdm_core.ope.evaluate import CandidateReport, Evaluation, Figures
-from sdm_core.ope.reward_model import ModelReport
+from sdm_core.ope.model_error import ModelReport
 
 
 def evaluation_tables(evaluation: Evaluation, title: str) -> Group:

@@ -3,17 +3,18 @@ fitted from streamed sufficient statistics, or supplied by the user.
 
 The direct method (DM) and the doubly robust family (DR, SNDR, Switch-DR, DRos) of
 :mod:`sdm_core.ope.estimators` need an estimate of the mean reward ``q(x, a) = E[r | x, a]``.
-Each event's features are ``phi = [x, 1]``: its context (for per-arm contexts ``(n, K, d)``, the
-row ``x_{i,a}`` of the arm in question, the arm's *action features*), followed by a one-hot
-code of its slot when the log has several, and a constant. Two structures:
+An event's features for arm ``a`` are ``phi_a = [x_a, 1]`` (:class:`Design`): its context (for
+per-arm contexts ``(n, K, d)``, the row ``x_{i,a}`` of the arm in question, the arm's *action
+features*), followed by a one-hot code of its slot when the log has several, and a constant.
+Two structures:
 
-- ``"per_arm"``: one model per arm, ``eta = theta_a . phi``, each with its own unpenalized
+- ``"per_arm"``: one model per arm, ``eta = theta_a . phi_a``, each with its own unpenalized
   intercept. A context-free log gets exactly the per-arm mean reward.
-- ``"pooled"``: one model over all arms, ``eta = theta . phi_x + b_a + c``: the arms share the
-  coefficients of their features (what action features are for: a new action with known
-  features is predicted from the others), each arm adds an offset ``b_a``, and ``c`` is one
-  unpenalized intercept. Coefficients and offsets are penalized, so arms with few events are
-  shrunk toward what the others say.
+- ``"pooled"``: one model over all arms, ``eta = theta . phi_a``: the arms share the
+  coefficients of their features, which is what action features are for (an action with few
+  events, or none, is predicted from the others that share its features), with one unpenalized
+  intercept. On a log whose context is shared by the arms, the arm itself is one-hot coded
+  among the features, so that the arms still differ, shrunk toward each other by the penalty.
 
 and two links:
 
@@ -44,8 +45,9 @@ overfitting. Memory is ``O(folds^2 K d^2)`` however long the log.
 
 Instead of a fitted model, the user may supply the predictions (Open Bandit Pipeline's
 ``estimated_rewards_by_reg_model``) as an arm column of the log: :class:`SuppliedPredictions`.
-Either way :class:`ModelCheck` reports the model's error (held out, when cross-fitted) next to
-a constant predictor's, and warns when the model does no better.
+Either way :mod:`sdm_core.ope.model_error` reports the model's error (held out, when
+cross-fitted) next to a constant predictor's, and the variance its own error adds to the
+estimates that lean on it.
 
 References:
     Victor Chernozhukov et al. "Double/debiased machine learning for treatment and structural
@@ -69,9 +71,8 @@ References:
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
@@ -115,19 +116,17 @@ class RewardModel:
         kind: ``"ridge"`` (``q = eta``) or ``"logistic"`` (``q = sigmoid(eta)``).
         structure: ``"per_arm"`` or ``"pooled"`` (see the module docstring).
         theta: ``(folds, K, p)``, the coefficients of model ``f`` on arm ``a``'s features
-            ``[x, slot, 1]`` (for the pooled model, its shared coefficients, and the arm's
-            offset plus the intercept as the last).
+            ``phi_a`` (the same for every arm, pooled); the last is the intercept.
         hessian: the penalized Hessian of each model's objective (ridge: ``A + penalty``;
             logistic: at the last Newton iterate), the "bread" of its sandwich covariance:
-            ``(folds, K, p, p)`` per arm, ``(folds, P, P)`` pooled.
+            ``(folds, K, p, p)`` per arm, ``(folds, p, p)`` pooled.
         constant: ``(folds, K)``, NaN where model ``f`` predicts arm ``a``; else the constant it
             predicts instead (the mean reward of its training events for an arm it has no
             events of, or the 0 or 1 of training rewards that are all 0 or all 1).
         counts: ``(folds, K)``, the training events of model ``f`` that played arm ``a``.
         fold_means: ``(folds,)``, the mean reward of model ``f``'s training events: the held-out
             constant predictor its error is compared with.
-        feature_shape: ``None``, ``(d,)`` or ``(K, d)``: the contexts it was fitted on.
-        n_slots: the width of the slots' one-hot code (0: none).
+        design: how each event's features are made (:class:`Design`).
         fold_seed: the seed of the fold assignment.
     """
 
@@ -138,8 +137,7 @@ class RewardModel:
     constant: FloatArray
     counts: IntArray
     fold_means: FloatArray
-    feature_shape: tuple[int, ...] | None
-    n_slots: int
+    design: Design
     fold_seed: int
 
     @property
@@ -164,7 +162,7 @@ class RewardModel:
         """``q_hat(x_i, a)`` of every event and arm, ``(n, K)``, each event by the model of its
         fold (the one that did not see it). ``folds``: the events' folds, if already known."""
         fold = self.folds_of(chunk) if folds is None else folds
-        x = features(chunk, self.feature_shape, self.n_slots, self.n_arms)
+        x = self.design.features(chunk)
         intercept = self.theta[:, :, -1]
         if x is None:
             eta: FloatArray = intercept[fold]
@@ -181,7 +179,7 @@ class RewardModel:
             eta = every[:, 0] + intercept[0]
             for f in range(1, self.folds):
                 np.copyto(eta, every[:, f] + intercept[f], where=(fold == f)[:, None])
-        q = _mean(eta, self.kind)
+        q = mean_of(eta, self.kind)
         if not self.trained.all():
             q = np.where(self.trained[fold], q, self.constant[fold])
         return q
@@ -193,8 +191,8 @@ class RewardModel:
         g = np.where(self.trained[..., None], g, 0.0)
         if self.structure == "per_arm":
             return _solve(self.hessian, g, self.trained)
-        pooled = _solve(self.hessian, _pool_vector(g), np.all(self.trained, axis=1))
-        return np.where(self.trained[..., None], _unpool(pooled, self.n_arms), 0.0)
+        pooled = _solve(self.hessian, g.sum(axis=1), np.all(self.trained, axis=1))
+        return np.where(self.trained[..., None], pooled[:, None, :], 0.0)
 
     def small_sample_factors(self) -> FloatArray:
         """``(folds, K)``: MacKinnon and White's HC1 factor ``m / (m - p)`` of each model (``m``
@@ -203,7 +201,7 @@ class RewardModel:
             m, p = self.counts.astype(np.float64), self.theta.shape[2]
         else:
             m = np.repeat(self.counts.sum(axis=1, keepdims=True), self.n_arms, axis=1)
-            m, p = m.astype(np.float64), self.hessian.shape[-1]
+            m, p = m.astype(np.float64), self.theta.shape[2]
         factors: FloatArray = np.where(m > p, m / np.maximum(m - p, 1.0), 1.0)
         return factors
 
@@ -276,7 +274,7 @@ def fit_reward_model(
         raise ValueError(f"ridge must be positive, got {ridge}")
     if iterations < 1:
         raise ValueError(f"iterations must be at least 1, got {iterations}")
-    stats = _pass(source, folds, fold_seed, None, kind, progress)
+    stats = _pass(source, structure, folds, fold_seed, None, kind, progress)
     fit = _Fit(kind, structure, ridge, folds, stats.n_arms, stats.n_features)
     if kind == "ridge":
         coefficients, hessian = fit.newton_step(stats, fit.start())
@@ -284,7 +282,9 @@ def fit_reward_model(
         coefficients = fit.start()
         for iteration in range(iterations):
             if iteration:
-                stats = _pass(source, folds, fold_seed, fit.per_arm(coefficients), kind, progress)
+                stats = _pass(
+                    source, structure, folds, fold_seed, fit.per_arm(coefficients), kind, progress
+                )
             step, hessian = fit.newton_step(stats, coefficients)
             coefficients = coefficients + step
             if np.abs(step).max(initial=0.0) <= LOGISTIC_TOLERANCE:
@@ -298,8 +298,7 @@ def fit_reward_model(
         fit.constants(stats),
         stats.outside(stats.counts),
         stats.fold_means(),
-        stats.feature_shape,
-        stats.n_slots,
+        stats.design,
         fold_seed,
     )
 
@@ -307,7 +306,7 @@ def fit_reward_model(
 @dataclass
 class _Fit:
     """The solves of one fit. The coefficients are in the structure's own form: per arm
-    ``(folds, K, p)``, pooled ``(folds, P)`` (see :func:`_pool_matrix`)."""
+    ``(folds, K, p)``, pooled ``(folds, p)``."""
 
     kind: RewardModelKind
     structure: Structure
@@ -318,13 +317,13 @@ class _Fit:
 
     def start(self) -> FloatArray:
         K, p = self.n_arms, self.n_features
-        return np.zeros((self.folds, K, p) if self.structure == "per_arm" else (self.folds, p + K))
+        return np.zeros((self.folds, K, p) if self.structure == "per_arm" else (self.folds, p))
 
     def per_arm(self, coefficients: FloatArray) -> FloatArray:
-        """The coefficients on each arm's features ``[x, 1]``, ``(folds, K, p)``."""
+        """The coefficients on each arm's features ``phi_a``, ``(folds, K, p)``."""
         if self.structure == "per_arm":
             return coefficients
-        return _unpool(coefficients, self.n_arms)
+        return np.repeat(coefficients[:, None, :], self.n_arms, axis=1)
 
     def newton_step(
         self, stats: _FoldStatistics, coefficients: FloatArray
@@ -333,13 +332,12 @@ class _Fit:
         objective at them (ridge: its exact minimum, from 0), and the penalized Hessian."""
         A, b = stats.training(stats.A), stats.training(stats.b)
         active = np.isnan(self.constants(stats))
+        penalty = _penalty(stats.n_features, self.ridge)
         if self.structure == "per_arm":
-            penalty = _penalty(stats.n_features, self.ridge)
             hessian = A + np.diag(penalty)
             return _solve(hessian, b - penalty * coefficients, active), hessian
-        penalty = _penalty(stats.n_features + stats.n_arms, self.ridge)
-        hessian = _pool_matrix(A) + np.diag(penalty)
-        gradient = _pool_vector(b) - penalty * coefficients
+        hessian = A.sum(axis=1) + np.diag(penalty)  # one model: every arm's statistics
+        gradient = b.sum(axis=1) - penalty * coefficients
         return _solve(hessian, gradient, np.all(active, axis=1)), hessian
 
     def constants(self, stats: _FoldStatistics) -> FloatArray:
@@ -367,212 +365,6 @@ def _penalty(size: int, ridge: float) -> FloatArray:
     return diagonal
 
 
-# -- the pooled model's coefficients -----------------------------------------------------------
-# beta = [theta_x (d), b (K), c]: arm a's features [x, 1] map to theta_x, and their 1 to both
-# b_a and c (E_a below). Its per-arm form is theta_a = [theta_x, b_a + c].
-
-
-def _pool_matrix(A: FloatArray) -> FloatArray:
-    """``sum_a E_a A_a E_a^T``: per-arm ``(F, K, p, p)`` statistics as the pooled ``(F, P, P)``."""
-    F, K, p, _ = A.shape
-    d = p - 1
-    P = d + K + 1
-    H = np.zeros((F, P, P))
-    arms = np.arange(K)
-    H[:, :d, :d] = A[:, :, :d, :d].sum(1)
-    cross = A[:, :, :d, d]  # (F, K, d): features times the constant, per arm
-    H[:, :d, d : d + K] = cross.transpose(0, 2, 1)
-    H[:, d : d + K, :d] = cross
-    H[:, :d, -1] = H[:, -1, :d] = cross.sum(1)
-    counts = A[:, :, d, d]  # (F, K)
-    H[:, d + arms, d + arms] = counts
-    H[:, d : d + K, -1] = H[:, -1, d : d + K] = counts
-    H[:, -1, -1] = counts.sum(1)
-    return H
-
-
-def _pool_vector(g: FloatArray) -> FloatArray:
-    """``sum_a E_a g_a``: per-arm ``(F, K, p)`` as pooled ``(F, P)``."""
-    d = g.shape[2] - 1
-    return np.concatenate([g[:, :, :d].sum(1), g[:, :, d], g[:, :, d].sum(1, keepdims=True)], 1)
-
-
-def _unpool(beta: FloatArray, K: int) -> FloatArray:
-    """``E_a^T beta`` for every arm: pooled ``(F, P)`` in per-arm form ``(F, K, p)``."""
-    d = beta.shape[1] - K - 1
-    per_arm = np.empty((beta.shape[0], K, d + 1))
-    per_arm[:, :, :d] = beta[:, None, :d]
-    per_arm[:, :, d] = beta[:, d : d + K] + beta[:, -1:]
-    return per_arm
-
-
-class ModelUncertainty:
-    """The direct method's variance from the reward model's own estimation error, streamed.
-
-    ``V_DM = (1/n) sum_i sum_a pi_e(a|x_i) q_hat_{f(i)}(x_i, a)`` depends on the coefficients of
-    model ``f`` through ``g_{f,a} = (1/n) sum_{i in fold f} pi_e(a|x_i) dq/dtheta(x_i, a)``
-    (``phi_{i,a}`` for ridge, ``q (1 - q) phi_{i,a}`` for logistic). The sandwich covariance of
-    the coefficients (Huber 1967, White 1980), with the small-sample factor ``m / (m - p)`` of
-    MacKinnon and White 1985 (HC1; ``m`` training events of ``p`` coefficients), is
-    ``Cov(theta_f, theta_f') = H_f^-1 M_ff' H_f'^-1`` with ``M_ff' = sum e_f e_f' phi phi^T`` over
-    the events both models train on (``e_f`` their residuals under model ``f``; models of
-    different folds share training events once there are more than 2 folds). The delta method
-    then adds ``sum_a sum_{f,f'} g_{f,a}^T Cov(theta_{f,a}, theta_{f',a}) g_{f',a}`` to the
-    variance of the per-event contributions, which alone treat ``q_hat`` as known and make the
-    interval too narrow. Both sums are accumulated chunk by chunk in the estimators' pass (memory
-    ``O(folds^2 K d^2)``); the pooled model's covariance is assembled from the same per-arm sums.
-
-    References:
-        Peter J. Huber. "The behavior of maximum likelihood estimates under nonstandard
-        conditions." Berkeley Symposium, 1967.
-        Halbert White. "A heteroskedasticity-consistent covariance matrix estimator and a direct
-        test for heteroskedasticity." Econometrica, 1980.
-        James G. MacKinnon and Halbert White. "Some heteroskedasticity-consistent covariance
-        matrix estimators with improved finite sample properties." J. Econometrics, 1985.
-    """
-
-    def __init__(self, model: RewardModel) -> None:
-        self.model = model
-        F, K, p = model.theta.shape
-        self.G = np.zeros((F, K, p))
-        self.M = np.zeros((F, F, K, p, p))
-        self.n = 0
-
-    def add(self, chunk: LoggedEvents, fold: IntArray, pi: FloatArray, q: FloatArray) -> None:
-        """Add a chunk: its target probabilities ``pi`` and predictions ``q``, both ``(n, K)``."""
-        model = self.model
-        if not len(chunk):
-            return
-        self.n += len(chunk)
-        x = features(chunk, model.feature_shape, model.n_slots, model.n_arms)
-        s = pi if model.kind == "ridge" else pi * q * (1.0 - q)  # pi_e(a|x) dq/d(theta . phi)
-        for f in range(model.folds):
-            rows = fold == f
-            s_f = s[rows]
-            self.G[f, :, -1] += s_f.sum(axis=0)
-            if x is not None and x.ndim == 2:
-                self.G[f, :, :-1] += thin_matmul(s_f.T, x[rows])
-            elif x is not None:
-                self.G[f, :, :-1] += np.einsum("nk,nkd->kd", s_f, x[rows])
-        p = model.theta.shape[2]
-        Z = _chosen_features(chunk, x, extra=chunk.rewards)
-        for g, a, block in _groups(fold, chunk.arms, model.folds, model.n_arms, Z):
-            S, y = block[:, :p], block[:, p]
-            others = [f for f in range(model.folds) if f != g]  # the models that train on fold g
-            e = {f: y - _mean(matvec(S, model.theta[f, a]), model.kind) for f in others}
-            for f in others:
-                for f2 in others:
-                    if f2 >= f:
-                        product = thin_matmul((S * (e[f] * e[f2])[:, None]).T, S)
-                        self.M[f, f2, a] += product
-                        if f2 != f:
-                            self.M[f2, f, a] += product
-
-    def variance(self) -> float:
-        """The variance of ``V_DM`` due to ``q_hat`` (NaN before any event)."""
-        if not self.n:
-            return float("nan")
-        u = self.model.solve(self.G / self.n)
-        u *= np.sqrt(self.model.small_sample_factors())[..., None]
-        return float(np.einsum("fki,fhkij,hkj->", u, self.M, u))
-
-
-# -- how good the model is ---------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ModelReport:
-    """The reward model's error on the log next to a constant predictor's.
-
-    Attributes:
-        model: what the model is (kind, structure, folds, fold seed; or the supplied column).
-        held_out: whether each event's error is from a model that never saw it (cross-fitted);
-            supplied predictions are compared in-sample, with the log's own mean reward.
-        events: the events compared.
-        rmse: the root mean squared error of ``q_hat(x_i, a_i)`` against ``r_i``.
-        constant_rmse: the same for the constant predictor (the mean reward of the training
-            folds; in-sample, the log's mean reward).
-        mean_prediction, mean_reward: the mean of ``q_hat(x_i, a_i)`` and of ``r_i``: a
-            calibrated model has them close, however rare the rewards.
-        warnings: when the model predicts no better than the constant, or is miscalibrated.
-    """
-
-    model: dict[str, Any]
-    held_out: bool
-    events: int
-    rmse: float
-    constant_rmse: float
-    mean_prediction: float
-    mean_reward: float
-    warnings: tuple[str, ...]
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-
-class ModelCheck:
-    """The sums behind a :class:`ModelReport`, accumulated in the estimators' pass."""
-
-    def __init__(self, model: Predictions) -> None:
-        self.model = model
-        self.n = 0
-        self.squared_error = self.constant_error = 0.0
-        self.prediction_sum = self.reward_sum = self.reward_squares = 0.0
-
-    def add(self, chunk: LoggedEvents, q: FloatArray, fold: IntArray | None) -> None:
-        r = chunk.rewards
-        q_a = _chosen(q, chunk.arms)
-        self.n += len(r)
-        residual = r - q_a
-        self.squared_error += float(residual @ residual)
-        self.prediction_sum += float(q_a.sum())
-        self.reward_sum += float(r.sum())
-        self.reward_squares += float(r @ r)
-        if isinstance(self.model, RewardModel) and fold is not None:
-            constant = r - self.model.fold_means[fold]
-            self.constant_error += float(constant @ constant)
-
-    def report(self) -> ModelReport:
-        n = self.n
-        held_out = isinstance(self.model, RewardModel)
-        if not n:
-            nan = math.nan
-            return ModelReport(self.model.describe(), held_out, 0, nan, nan, nan, nan, ())
-        mean_reward = self.reward_sum / n
-        if held_out:
-            constant_rmse = math.sqrt(self.constant_error / n)
-        else:
-            constant_rmse = math.sqrt(max(self.reward_squares / n - mean_reward**2, 0.0))
-        rmse = math.sqrt(self.squared_error / n)
-        mean_prediction = self.prediction_sum / n
-        found = []
-        where = "held out" if held_out else "on the log"
-        if not rmse < constant_rmse:
-            found.append(
-                f"The reward model predicts no better than a constant ({where}: RMSE "
-                f"{rmse:.4g} against {constant_rmse:.4g}): DM is then no better than the mean "
-                "reward, and DR's correction does all the work (try another reward model, or "
-                "features that explain the reward)."
-            )
-        se = math.sqrt(max(self.reward_squares / n - mean_reward**2, 0.0) / n)
-        gap = abs(mean_prediction - mean_reward)
-        if gap > 3.0 * se and gap > 0.1 * abs(mean_reward):
-            found.append(
-                f"The reward model is not calibrated: its mean prediction {mean_prediction:.4g} "
-                f"is far from the mean reward {mean_reward:.4g} ({where}), so DM is biased."
-            )
-        return ModelReport(
-            self.model.describe(),
-            held_out,
-            n,
-            rmse,
-            constant_rmse,
-            mean_prediction,
-            mean_reward,
-            tuple(found),
-        )
-
-
 # -- streamed sufficient statistics ------------------------------------------------------------
 
 
@@ -587,8 +379,7 @@ class _FoldStatistics:
     b: FloatArray
     counts: IntArray  # (g, a)
     reward_sums: FloatArray  # (g, a)
-    feature_shape: tuple[int, ...] | None
-    n_slots: int
+    design: Design
 
     @property
     def n_arms(self) -> int:
@@ -623,6 +414,7 @@ class _FoldStatistics:
 
 def _pass(
     source: Callable[[], Iterable[LoggedEvents]],
+    structure: Structure,
     folds: int,
     fold_seed: int,
     theta: FloatArray | None,
@@ -634,27 +426,22 @@ def _pass(
     stats: _FoldStatistics | None = None
     for chunk in source():
         if stats is None:
-            shape = None if chunk.contexts is None else tuple(chunk.contexts.shape[1:])
-            slots = len(chunk.slot_names) if len(chunk.slot_names) > 1 else 0
-            stats = _empty_statistics(folds, chunk.n_arms, shape, slots)
+            stats = _empty_statistics(folds, Design.of(chunk, structure))
         if len(chunk):
             _accumulate(stats, chunk, fold_seed, theta, kind)
         if progress is not None:
             progress(len(chunk))
-    return _empty_statistics(folds, 0, None, 0) if stats is None else stats
+    return _empty_statistics(folds, Design(0, None, 0, False)) if stats is None else stats
 
 
-def _empty_statistics(
-    folds: int, K: int, shape: tuple[int, ...] | None, n_slots: int
-) -> _FoldStatistics:
-    p = 1 + (0 if shape is None else shape[-1]) + n_slots
+def _empty_statistics(folds: int, design: Design) -> _FoldStatistics:
+    K, p = design.n_arms, design.n_features
     return _FoldStatistics(
         A=np.zeros((folds, folds, K, p, p)),
         b=np.zeros((folds, folds, K, p)),
         counts=np.zeros((folds, K), dtype=np.int64),
         reward_sums=np.zeros((folds, K)),
-        feature_shape=shape,
-        n_slots=n_slots,
+        design=design,
     )
 
 
@@ -668,7 +455,7 @@ def _accumulate(
     folds, K = stats.counts.shape
     if chunk.n_arms != K:
         raise ValueError(f"the log's chunks have different numbers of arms ({K}, {chunk.n_arms})")
-    x = features(chunk, stats.feature_shape, stats.n_slots, K)
+    x = stats.design.features(chunk)
     r = chunk.rewards
     if kind == "logistic" and not (r.min() >= 0.0 and r.max() <= 1.0):
         raise ValueError(
@@ -682,8 +469,8 @@ def _accumulate(
     p = stats.n_features
     # [phi, r] sorted by (fold, arm): each group's statistics are one product of a contiguous
     # block with itself, A = S^T S and b = S^T y in one.
-    Z = _chosen_features(chunk, x, extra=r)
-    for g, a, block in _groups(fold, chunk.arms, folds, K, Z):
+    Z = chosen_features(chunk, x, extra=r)
+    for g, a, block in groups(fold, chunk.arms, folds, K, Z):
         S, y = block[:, :p], block[:, p]
         if theta is None:
             ZZ = thin_matmul(block.T, block)
@@ -701,7 +488,7 @@ def _accumulate(
             stats.b[f, g, a] += b
 
 
-def _groups(
+def groups(
     fold: IntArray, arms: IntArray, folds: int, K: int, rows: FloatArray
 ) -> Iterable[tuple[int, int, FloatArray]]:
     """``(g, a, block)``: the ``rows`` of the events of each fold ``g`` and arm ``a`` present, as
@@ -716,7 +503,7 @@ def _groups(
         yield g, a, ordered[bounds[group] : bounds[group + 1]]
 
 
-def _chosen_features(
+def chosen_features(
     chunk: LoggedEvents, x: FloatArray | None, extra: FloatArray | None = None
 ) -> FloatArray:
     """``phi_i = [x_{i,a_i}, 1]``, ``(n, d + 1)``: the features of each event's chosen arm,
@@ -732,11 +519,6 @@ def _chosen_features(
     return phi
 
 
-def _chosen(values: FloatArray, arms: IntArray) -> FloatArray:
-    chosen: FloatArray = values[np.arange(len(arms)), arms]
-    return chosen
-
-
 def _solve(hessian: FloatArray, gradient: FloatArray, active: BoolArray) -> FloatArray:
     """``hessian^-1 gradient`` for every model and arm; 0 where not ``active`` (those arms'
     predictions are constants)."""
@@ -747,7 +529,7 @@ def _solve(hessian: FloatArray, gradient: FloatArray, active: BoolArray) -> Floa
     return solution
 
 
-def _mean(eta: FloatArray, kind: RewardModelKind) -> FloatArray:
+def mean_of(eta: FloatArray, kind: RewardModelKind) -> FloatArray:
     return eta if kind == "ridge" else _sigmoid(eta)
 
 
@@ -756,36 +538,79 @@ def _sigmoid(z: FloatArray) -> FloatArray:
     return p
 
 
-def features(
-    chunk: LoggedEvents, shape: tuple[int, ...] | None, n_slots: int, n_arms: int
-) -> FloatArray | None:
-    """The reward model's features of every event: its context (checked against the shape the
-    model was fitted on), followed by a one-hot code of its slot when ``n_slots > 1``."""
-    x = chunk.contexts
-    found = None if x is None else tuple(x.shape[1:])
-    if found != shape:
-        raise ValueError(f"contexts of shape {found} in a log whose contexts have shape {shape}")
-    if x is not None and x.ndim == 3 and x.shape[1] != n_arms:
-        raise ValueError(f"per-arm contexts must have one row per arm ({n_arms}), got {x.shape}")
-    if x is not None and x.ndim not in (2, 3):
-        raise ValueError(f"contexts must have shape (n, d) or (n, K, d), got {x.shape}")
-    if not n_slots:
-        return x
-    if chunk.slots is None:
-        raise ValueError("the reward model was fitted on slots, but these events have none")
-    if len(chunk) and chunk.slots.max() >= n_slots:
-        raise ValueError(
-            f"slot {chunk.slot_names[int(chunk.slots.max())]!r} was not in the log's first "
-            "chunk, which fixed the slots: read the log from its Parquet conversion, which knows "
-            "them all"
-        )
-    code = np.zeros((len(chunk), n_slots))
-    code[np.arange(len(chunk)), chunk.slots] = 1.0
-    if x is None:
+@dataclass(frozen=True)
+class Design:
+    """How a reward model makes each event's features ``x_a`` (its ``phi_a`` without the
+    constant): the context (the arm's row of per-arm contexts), a one-hot code of the event's
+    slot when the log has several, and a one-hot code of the arm itself for a pooled model on
+    contexts the arms share.
+
+    Attributes:
+        n_arms: the log's arms.
+        context_shape: ``None``, ``(d,)`` or ``(K, d)``: the contexts, checked on every chunk.
+        n_slots: the width of the slots' code (0: none).
+        arm_codes: whether the arm is coded among the features.
+    """
+
+    n_arms: int
+    context_shape: tuple[int, ...] | None
+    n_slots: int
+    arm_codes: bool
+
+    @staticmethod
+    def of(chunk: LoggedEvents, structure: Structure) -> Design:
+        shape = None if chunk.contexts is None else tuple(chunk.contexts.shape[1:])
+        n_slots = len(chunk.slot_names) if len(chunk.slot_names) > 1 else 0
+        arm_codes = structure == "pooled" and (shape is None or len(shape) == 1)
+        return Design(chunk.n_arms, shape, n_slots, arm_codes)
+
+    @property
+    def n_features(self) -> int:
+        """``p``, the length of ``phi_a``: the features and the constant."""
+        d = 0 if self.context_shape is None else self.context_shape[-1]
+        return d + self.n_slots + (self.n_arms if self.arm_codes else 0) + 1
+
+    def features(self, chunk: LoggedEvents) -> FloatArray | None:
+        """The features of every event: ``(n, d)`` shared by the arms, ``(n, K, d)`` per arm,
+        or ``None`` (a constant alone)."""
+        x, shape, K = chunk.contexts, self.context_shape, self.n_arms
+        found = None if x is None else tuple(x.shape[1:])
+        if found != shape:
+            raise ValueError(
+                f"contexts of shape {found} in a log whose contexts have shape {shape}"
+            )
+        if x is not None and x.ndim == 3 and x.shape[1] != K:
+            raise ValueError(f"per-arm contexts must have one row per arm ({K}), got {x.shape}")
+        if x is not None and x.ndim not in (2, 3):
+            raise ValueError(f"contexts must have shape (n, d) or (n, K, d), got {x.shape}")
+        n = len(chunk)
+        parts: list[FloatArray] = [] if x is None else [x]
+        if self.n_slots:
+            parts.append(self._slot_code(chunk))
+        if self.arm_codes:  # each arm's row: the shared features and the arm's own code
+            shared = [np.broadcast_to(part[:, None], (n, K, part.shape[1])) for part in parts]
+            return np.concatenate([*shared, np.broadcast_to(np.eye(K), (n, K, K))], axis=2)
+        if not parts:
+            return None
+        if len(parts) == 1:
+            return parts[0]
+        if x is not None and x.ndim == 3:
+            code = np.broadcast_to(parts[1][:, None], (n, K, self.n_slots))
+            return np.concatenate([x, code], axis=2)
+        return np.hstack(parts)
+
+    def _slot_code(self, chunk: LoggedEvents) -> FloatArray:
+        if chunk.slots is None:
+            raise ValueError("the reward model was fitted on slots, but these events have none")
+        if len(chunk) and chunk.slots.max() >= self.n_slots:
+            raise ValueError(
+                f"slot {chunk.slot_names[int(chunk.slots.max())]!r} was not in the log's first "
+                "chunk, which fixed the slots: read the log from its Parquet conversion, which "
+                "knows them all"
+            )
+        code = np.zeros((len(chunk), self.n_slots))
+        code[np.arange(len(chunk)), chunk.slots] = 1.0
         return code
-    if x.ndim == 2:
-        return np.hstack([x, code])
-    return np.concatenate([x, np.broadcast_to(code[:, None], (len(x), n_arms, n_slots))], axis=2)
 
 
 def check_folds(folds: int) -> None:
