@@ -17,6 +17,8 @@ from typer.testing import CliRunner
 from sdm_core.bandits import EpsilonGreedy, LinUCB
 from sdm_core.cli import app
 from sdm_core.envs import ContextualVisitors, LandingPageMDP
+from sdm_core.ope import evaluate_log
+from sdm_core.ope.targets import FixedDistribution
 from tests.servers import Service
 from tests.test_service_api import assert_problem
 
@@ -174,3 +176,99 @@ def test_a_live_policy_can_be_a_candidate_on_a_log_of_sessions(embedded_service:
     assert report["label"] == "live" and not report["learning"]
     assert set(report["estimates"]) == {"pdis", "wpdis", "pddr"}
     assert report["estimates"]["pdis"]["n"] == 400
+
+
+def their_distribution(contexts: np.ndarray) -> np.ndarray:
+    """Another system's policy: a softmax of a linear score of the visitor."""
+    weights = np.random.default_rng(9).normal(size=(contexts.shape[1], len(ARMS)))
+    scores = contexts @ weights
+    e = np.exp(scores - scores.max(axis=1, keepdims=True))
+    result: np.ndarray = e / e.sum(axis=1, keepdims=True)
+    return result
+
+
+def test_another_systems_policy_gets_the_same_figures_from_the_endpoint_python_and_the_cli(
+    embedded_service: Service, logged: str, tmp_path: Path
+) -> None:
+    """A distribution for every logged decision, sent inline by event id to the endpoint, given
+    to ``evaluate_log`` as an array and to ``sdm evaluate`` as a side file: the same figures,
+    with the logging policy's observed value and the baselines next to them; and reward
+    predictions sent the same way replace the fitted model wherever DM and DR use one."""
+    with embedded_service.client() as client:
+        export = client.get(f"/v1/policies/{logged}/events").text
+    records = [json.loads(line) for line in export.splitlines()]
+    ids = [r["event_id"] for r in records]
+    pi = their_distribution(np.array([r["context"] for r in records]))
+    q = np.clip(0.3 + 0.1 * pi, 0.0, 1.0)  # made-up predictions: only their use is checked
+    theirs = {i: dict(zip(ARMS, row, strict=True)) for i, row in zip(ids, pi.tolist(), strict=True)}
+    predictions = {i: row for i, row in zip(ids, q.tolist(), strict=True)}
+    estimators = ["ips", "snips", "dr", "sndr", "switch_dr", "replay"]
+    request = {
+        "candidates": [{"label": "theirs", "probabilities": theirs}, "ucb:label=learning-ucb"],
+        "estimators": estimators,
+        "bootstrap": 50,
+        "seed": 2,
+        "baseline_arm": ARMS[1],
+    }
+    with embedded_service.client() as client:
+        url = f"/v1/policies/{logged}/evaluate"
+        served = client.post(url, json=request, timeout=120)
+        predicted = client.post(
+            url, json={**request, "reward_predictions": predictions}, timeout=120
+        )
+    assert served.status_code == 200, served.text
+    assert predicted.status_code == 200, predicted.text
+    log = tmp_path / "events.jsonl"
+    log.write_text(export)
+    python = evaluate_log(
+        log,
+        [FixedDistribution("theirs", pi), "ucb:label=learning-ucb"],
+        estimators,
+        arm_names=ARMS,
+        bootstrap=50,
+        seed=2,
+        baseline_arm=ARMS[1],
+    ).to_dict()
+    side = tmp_path / "theirs.jsonl"
+    side.write_text("".join(json.dumps({"event_id": i, "p": theirs[i]}) + "\n" for i in ids))
+    out = tmp_path / "cli.json"
+    args = ["evaluate", "--log", str(log), "--candidate", f"file:{side},label=theirs"]
+    args += ["--candidate", "ucb:label=learning-ucb", "--estimators", ",".join(estimators)]
+    args += ["--bootstrap", "50", "--seed", "2", "--baseline-arm", ARMS[1], "--json", str(out)]
+    result = CliRunner().invoke(app, [*args, "--no-progress"])
+    assert result.exit_code == 0, result.output
+    cli = json.loads(out.read_text())
+    document = served.json()
+    for key in ("candidates", "baselines", "logging_policy", "reward_model"):
+        assert document[key] == python[key] == cli[key], key
+    assert [b["label"] for b in document["baselines"]] == ["uniform random", f"always {ARMS[1]}"]
+    assert document["logging_policy"]["n"] == EVENTS
+    # the predictions replaced the model: DR is their formula
+    by_label = {c["label"]: c for c in predicted.json()["candidates"]}
+    rows = np.arange(EVENTS)
+    arms = np.array([ARMS.index(r["arm"]) for r in records])
+    rewards = np.array([r["reward"] for r in records])
+    propensities = np.array([r["propensity"] for r in records])
+    dr = (pi * q).sum(1) + pi[rows, arms] / propensities * (rewards - q[rows, arms])
+    assert by_label["theirs"]["estimates"]["dr"]["value"] == pytest.approx(dr.mean(), rel=1e-12)
+    assert predicted.json()["reward_model"]["model"]["kind"] == "supplied"
+
+
+def test_the_endpoint_can_evaluate_a_time_range(embedded_service: Service, logged: str) -> None:
+    with embedded_service.client() as client:
+        records = [
+            json.loads(line)
+            for line in client.get(f"/v1/policies/{logged}/events").text.splitlines()
+        ]
+        middle = records[len(records) // 2]["timestamp"]
+        request = {"candidates": ["ucb"], "estimators": ["ips"], "bootstrap": 0, "since": middle}
+        response = client.post(f"/v1/policies/{logged}/evaluate", json=request, timeout=120)
+        assert response.status_code == 200, response.text
+        later = sum(r["timestamp"] >= middle for r in records)
+        assert response.json()["events"] == later and response.json()["since"] == middle
+        bad = {"candidates": ["ucb"], "baseline_arm": "nope"}
+        assert_problem(
+            client.post(f"/v1/policies/{logged}/evaluate", json=bad), 422, "baseline_arm"
+        )
+        bad = {"candidates": ["ucb"], "estimators": ["switch_dr:lambda=big"]}
+        assert_problem(client.post(f"/v1/policies/{logged}/evaluate", json=bad), 422, "estimators")

@@ -141,10 +141,14 @@ class _ArrayJoiner(_Joiner):
         n, K = len(chunk), chunk.n_arms
         rows = self.array[self.offset : self.offset + n]
         self.offset += n
-        if len(rows) < n or rows.shape[1] != K:
+        if rows.shape[1] != K:
             raise ValueError(
-                f"{self.name}: the array has shape {self.array.shape}; the log has "
-                f"{K} arms and at least {self.offset} events with a reward"
+                f"{self.name}: the array has {rows.shape[1]} values per event, the log {K} arms"
+            )
+        if len(rows) < n:
+            raise ValueError(
+                f"{self.name}: the array has {len(self.array)} rows, fewer than the log's events "
+                f"with a reward (one row per such event, in log order)"
             )
         if rows.ndim == 2:
             return rows

@@ -686,14 +686,13 @@ def _to_table(chunk: LoggedEvents, pa: Any) -> Any:
 
 
 def read_summary(path: str | Path) -> LogSummary:
-    """The :class:`LogSummary` of a Parquet log (from its metadata; from a pass over the log
-    for a file written before the summary was kept)."""
+    """The :class:`LogSummary` of a Parquet log, from its metadata."""
     import pyarrow.parquet as pq
 
     metadata = pq.ParquetFile(str(path)).metadata.metadata or {}
-    if SUMMARY_KEY in metadata:
-        return LogSummary.from_json(metadata[SUMMARY_KEY])
-    return summarize(read_parquet(path))
+    if SUMMARY_KEY not in metadata:
+        raise LogFormatError(f"{path}: not an sdm log, or written by an older sdm (no summary)")
+    return LogSummary.from_json(metadata[SUMMARY_KEY])
 
 
 def read_parquet(path: str | Path, *, chunk_size: int = CHUNK_SIZE) -> Iterator[LoggedEvents]:
@@ -706,15 +705,13 @@ def read_parquet(path: str | Path, *, chunk_size: int = CHUNK_SIZE) -> Iterator[
     metadata = file.schema_arrow.metadata or {}
     if ARM_NAMES_KEY not in metadata:
         raise LogFormatError(f"{path}: not an sdm log (no {ARM_NAMES_KEY.decode()} metadata)")
+    if metadata.get(FORMAT_KEY) != b"2":
+        raise LogFormatError(
+            f"{path}: written by an older sdm; convert its JSON-lines log again (sdm log convert)"
+        )
     arm_names = tuple(json.loads(metadata[ARM_NAMES_KEY]))
-    legacy = FORMAT_KEY not in metadata  # lists of numbers, as sdm wrote before format 2
-    shapes = json.loads(metadata.get(SHAPES_KEY, b"{}"))
-    if legacy:
-        shapes = {"contexts": json.loads(metadata.get(b"sdm.context_shape", b"[]"))}
-    file_metadata = file.metadata.metadata or {}
-    slot_names: tuple[str, ...] = ()
-    if SUMMARY_KEY in file_metadata:
-        slot_names = LogSummary.from_json(file_metadata[SUMMARY_KEY]).slot_names
+    shapes = json.loads(metadata[SHAPES_KEY])
+    summary = LogSummary.from_json((file.metadata.metadata or {})[SUMMARY_KEY])
     for batch in file.iter_batches(batch_size=chunk_size):
         n = batch.num_rows
         columns: dict[str, Any] = {}
@@ -722,9 +719,7 @@ def read_parquet(path: str | Path, *, chunk_size: int = CHUNK_SIZE) -> Iterator[
         for name in batch.schema.names:
             column = batch.column(name)
             shape = (n, *shapes.get(name, [len(arm_names)]))
-            if legacy and name in _ROW_COLUMNS:
-                values = column.flatten().to_numpy(zero_copy_only=False).reshape(shape)
-            elif name in _ROW_COLUMNS or name.startswith(_ARM_COLUMN_PREFIX):
+            if name in _ROW_COLUMNS or name.startswith(_ARM_COLUMN_PREFIX):
                 dtype = np.dtype(_ROW_COLUMNS.get(name, np.float64))
                 count = int(np.prod(shape))
                 width = column.type.byte_width
@@ -743,6 +738,6 @@ def read_parquet(path: str | Path, *, chunk_size: int = CHUNK_SIZE) -> Iterator[
         yield LoggedEvents(
             arm_names=arm_names,
             **columns,
-            slot_names=slot_names if "slots" in columns else (),
+            slot_names=summary.slot_names if "slots" in columns else (),
             arm_columns=arm_columns,
         )
