@@ -20,6 +20,16 @@ against 200 replicates resampled n of n in NumPy the way OBP's
 ``estimate_confidence_interval_by_bootstrap`` does (its default is 10,000 replicates, 50 times
 this).
 
+The second table is a whole evaluation as a user runs it, ``evaluate_log`` from the log's
+Parquet form: two candidates (a trained LinUCB and another system's policy given as a column
+of the log) with IPS, SNIPS, DR and replay, next to the uniform-random baseline and the logging
+policy's observed value that every report has. Its reference is reading the log once, into
+memory, plus the estimators' own cost: the same call on the log already in memory, which reads
+nothing. Their ratio is the price of streaming from the cache in several passes (reward model,
+then estimation) instead of holding the log in memory; the bar is 2x. The last row is what one
+parse per log saves: the time per event to parse the JSON-lines export against reading the
+Parquet form back.
+
     .venv/bin/python benchmarks/ope.py [--quick] [--events 1000000] [--repeats 3]
 """
 
@@ -27,17 +37,31 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
+import tempfile
 import timeit
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from sdm_core.learner import Transition
+from sdm_core.ope import evaluate_log
 from sdm_core.ope.bandit import estimate_bandit
-from sdm_core.ope.logs import CHUNK_SIZE, FloatArray, LoggedEvents
+from sdm_core.ope.logs import (
+    CHUNK_SIZE,
+    FloatArray,
+    LoggedEvents,
+    concat,
+    read_jsonl,
+    read_parquet,
+    write_parquet,
+)
 from sdm_core.ope.reward_model import assign_folds, fit_reward_model
 from sdm_core.ope.uncertainty import Z_95
+from sdm_core.policies import make_policy
 
 K, D = 10, 20
 REPLICATES = 200
@@ -149,6 +173,82 @@ def best_time(run: Callable[[], Any], repeats: int) -> float:
     return min(timeit.repeat(run, number=1, repeat=repeats))
 
 
+def trained_linucb(log: SyntheticLog, events: int = 5000) -> dict[str, Any]:
+    """A LinUCB trained on the log's first events (its ``to_dict()``: a fixed candidate)."""
+    policy = make_policy("linucb", n_arms=K, context_dim=D, alpha=0.5, exploration=0.1)
+    for i in range(events):
+        policy.learn(Transition(log.x[i], int(log.a[i]), float(log.r[i])))
+    return policy.to_dict()
+
+
+def with_their_policy(log: SyntheticLog) -> list[LoggedEvents]:
+    """The log's chunks with the target's probabilities as the arm column ``theirs``."""
+    return [
+        dataclasses.replace(chunk, arm_columns={"theirs": log.target(chunk)})
+        for chunk in log.chunks
+    ]
+
+
+def write_jsonl(log: SyntheticLog, path: Path, events: int) -> None:
+    """The first ``events`` of the log as the service exports them."""
+    arms = [f"page{k}" for k in range(K)]
+    with path.open("w") as file:
+        for i in range(events):
+            record = {
+                "event_id": str(log.ids[i]),
+                "timestamp": 1.765e9 + i,
+                "arm": arms[log.a[i]],
+                "propensity": float(log.p[i]),
+                "probabilities": dict.fromkeys(arms, 1.0 / K),
+                "context": log.x[i].tolist(),
+                "excluded_arms": [],
+                "reward": float(log.r[i]),
+                "reward_status": "accepted",
+            }
+            file.write(json.dumps(record) + "\n")
+
+
+def evaluation_rows(log: SyntheticLog, repeats: int) -> list[tuple[str, float, float, str]]:
+    """``evaluate_log`` from Parquet against reading once plus the same on the log in memory;
+    parsing JSON lines against reading Parquet, per event."""
+    candidates = [trained_linucb(log), "column:theirs,label=theirs"]
+    estimators = ["ips", "snips", "dr", "replay"]
+    with tempfile.TemporaryDirectory() as directory:
+        parquet = Path(directory) / "events.parquet"
+        write_parquet(with_their_policy(log), parquet)
+        in_memory = concat(read_parquet(parquet))
+        from_file = evaluate_log(parquet, candidates, estimators, bootstrap=0).to_dict()
+        held = evaluate_log(in_memory, candidates, estimators, bootstrap=0).to_dict()
+        assert from_file["candidates"] == held["candidates"]  # the same numbers either way
+        read_once = best_time(lambda: concat(read_parquet(parquet)), repeats)
+        own_cost = best_time(
+            lambda: evaluate_log(in_memory, candidates, estimators, bootstrap=0), repeats
+        )
+        streamed = best_time(
+            lambda: evaluate_log(parquet, candidates, estimators, bootstrap=0), repeats
+        )
+        sample = min(log.n, 100_000)
+        jsonl = Path(directory) / "events.jsonl"
+        write_jsonl(log, jsonl, sample)
+        parse = best_time(lambda: sum(len(c) for c in read_jsonl(jsonl)), 1) / sample
+        read = best_time(lambda: sum(len(c) for c in read_parquet(parquet)), repeats) / log.n
+    return [
+        ("read the log once", math.nan, read_once, "-"),
+        ("  + estimators, in memory", math.nan, own_cost, "-"),
+        ("evaluate_log from Parquet", read_once + own_cost, streamed, "2x"),
+        ("us/event: JSON lines, Parquet", 1e6 * read, 1e6 * parse, "-"),
+    ]
+
+
+def print_rows(rows: list[tuple[str, float, float, str]], reference: str, ours: str) -> None:
+    print(f"{'case':<32}{reference:>10}{ours:>10}{'ratio':>8}  bar")
+    for name, reference_time, sdm_time, bar in rows:
+        ratio = sdm_time / reference_time
+        known = "" if math.isnan(reference_time) else f"{reference_time:>10.3f}"
+        shown = f"{ratio:>8.2f}" if math.isfinite(ratio) else ""
+        print(f"{name:<32}{known:>10}{sdm_time:>10.3f}{shown:>8}  {bar}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--events", type=int, default=1_000_000)
@@ -206,10 +306,11 @@ def main() -> None:
         ),
     ]
     print(f"{n:,} events, K={K}, d={D}, chunks of {CHUNK_SIZE:,}; best of {repeats}")
-    print(f"{'case':<28}{'NumPy s':>10}{'sdm s':>10}{'ratio':>8}  bar")
-    for name, reference_time, sdm_time, bar in rows:
-        ratio = sdm_time / reference_time
-        print(f"{name:<28}{reference_time:>10.3f}{sdm_time:>10.3f}{ratio:>8.2f}  {bar}")
+    print_rows(rows, "NumPy s", "sdm s")
+    print()
+    print("evaluate_log: 2 candidates (trained LinUCB, a column of the log), IPS, SNIPS, DR,")
+    print("replay, the uniform baseline and the logging policy; reference: read once + in memory")
+    print_rows(evaluation_rows(log, repeats), "ref. s", "sdm s")
 
 
 if __name__ == "__main__":

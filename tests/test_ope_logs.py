@@ -15,9 +15,11 @@ from sdm_core.ope.logs import (
     DONE,
     LogFormatError,
     LoggedEvents,
+    blocks,
     concat,
     read_jsonl,
     read_parquet,
+    read_summary,
     write_parquet,
 )
 
@@ -127,6 +129,9 @@ def test_arm_names_can_be_given_when_probabilities_are_not_logged() -> None:
         ({"reward": float("inf")}, "reward must be a finite"),
         ({"probabilities": {"a": 1.0}}, "probabilities must give every arm"),
         ({"context": [1.0, float("nan")]}, "finite"),
+        ({"context": [1.0, "x", 0.0, 0.0]}, "context must contain only numbers"),
+        ({"probabilities": {"a": 0.5, "b": 0.5, "z": 0.0}}, "probabilities must give every arm"),
+        ({"timestamp": "yesterday"}, "timestamp 'yesterday' is neither seconds nor ISO 8601"),
         ({"excluded_arms": ["q"]}, "unknown arm 'q'"),
     ],
 )
@@ -271,3 +276,49 @@ def test_personalizer_logs_need_the_context_dim_and_positions_as_arms() -> None:
         list(read_jsonl(jsonl([personalizer_record(0)])))
     with pytest.raises(LogFormatError, match="positions"):
         list(read_jsonl(jsonl([personalizer_record(0)]), arm_names=["x", "y", "z"], context_dim=8))
+
+
+def test_slots_and_arm_columns_are_columns_of_the_log_and_of_its_parquet_form(
+    tmp_path: Path,
+) -> None:
+    """A decision's slot (``slot``, or the service's ``slot_id``) and the arm columns asked for
+    (a mapping by arm or a list in the arms' order) are read as columns, kept by the Parquet
+    form with the log's summary; ISO timestamps are seconds."""
+    records = [
+        record(
+            i,
+            **({"slot": ["top", "side"][i % 2]} if i % 3 else {"slot_id": "side"}),
+            theirs={"a": 0.2, "b": 0.3, "c": 0.5} if i % 2 else [0.6, 0.3, 0.1],
+        )
+        for i in range(12)
+    ]
+    records[4]["timestamp"] = "2025-12-06T10:46:40+00:00"
+    (chunk,) = read_jsonl(jsonl(records), arm_columns=["theirs"])
+    assert chunk.slot_names == ("side", "top")  # in the order they were met
+    expected = ["side" if i % 3 == 0 or i % 2 else "top" for i in range(12)]
+    assert chunk.slots is not None
+    assert [chunk.slot_names[k] for k in chunk.slots] == expected
+    assert chunk.arm_columns["theirs"][1].tolist() == [0.2, 0.3, 0.5]
+    assert chunk.arm_columns["theirs"][0].tolist() == [0.6, 0.3, 0.1]
+    assert chunk.timestamps[4] == 1_765_018_000.0
+    path = tmp_path / "slots.parquet"
+    write_parquet(read_jsonl(jsonl(records), arm_columns=["theirs"], chunk_size=5), path)
+    back = concat(read_parquet(path, chunk_size=4))
+    assert back.slot_names == chunk.slot_names
+    np.testing.assert_array_equal(back.slots, chunk.slots)
+    np.testing.assert_array_equal(back.arm_columns["theirs"], chunk.arm_columns["theirs"])
+    summary = read_summary(path)
+    assert summary.slot_names == ("side", "top") and summary.slot_counts == (8, 4)
+    assert summary.events == 12 and summary.arm_columns == ("theirs",)
+    assert summary.first_timestamp == 1765000000.0 and summary.last_timestamp == 1765018000.0
+    with pytest.raises(LogFormatError, match="line 1: no arm column 'missing'"):
+        list(read_jsonl(jsonl(records), arm_columns=["missing"]))
+
+
+def test_a_chunk_in_blocks_keeps_its_skipped_count_once() -> None:
+    records = [record(i) for i in range(10)]
+    records[3] = record(3, reward=None, reward_status="pending")
+    (chunk,) = read_jsonl(jsonl(records))
+    pieces = list(blocks(chunk, 4))
+    assert [len(p) for p in pieces] == [4, 4, 1] and [p.skipped for p in pieces] == [1, 0, 0]
+    assert concat(pieces).event_ids.tolist() == chunk.event_ids.tolist()

@@ -44,7 +44,7 @@ from sdm_core.ope.estimators import (
     Terms,
     parse_estimators,
 )
-from sdm_core.ope.logs import FloatArray, IntArray, LoggedEvents
+from sdm_core.ope.logs import FloatArray, IntArray, LoggedEvents, blocks
 from sdm_core.ope.model_error import CoefficientCovariance, ModelCheck, Sensitivity
 from sdm_core.ope.reward_model import (
     REWARD_MODELS,
@@ -142,8 +142,13 @@ def estimate_bandit(
     run = EstimatorRun(chosen, bootstrap=bootstrap, seed=seed, model=model, covariance=covariance)
 
     class OneTarget:
-        def add(self, chunk: LoggedEvents, q: FloatArray | None, fold: IntArray | None) -> None:
-            run.add(chunk, checked_target(target(chunk), chunk), q, fold)
+        def start(self, chunk: LoggedEvents) -> None:
+            self.pi = checked_target(target(chunk), chunk)
+
+        def add(
+            self, block: LoggedEvents, rows: slice, q: FloatArray | None, fold: IntArray | None
+        ) -> None:
+            run.add(block, self.pi[rows], q, fold)
 
     estimation_pass(source, [OneTarget()], model, covariance=covariance, progress=progress)
     return run.estimates()
@@ -204,10 +209,15 @@ def predictions_for(
 
 
 class Consumer(Protocol):
-    """Something that reads every chunk of the estimation pass, with the reward model's
+    """Something that reads every chunk of the estimation pass: the whole chunk first (the
+    place to call a target, once per chunk), then each of its blocks with the reward model's
     predictions ``q`` for it and the events' folds (``None`` without a fitted model)."""
 
-    def add(self, chunk: LoggedEvents, q: FloatArray | None, fold: IntArray | None) -> None: ...
+    def start(self, chunk: LoggedEvents) -> None: ...
+
+    def add(
+        self, block: LoggedEvents, rows: slice, q: FloatArray | None, fold: IntArray | None
+    ) -> None: ...
 
 
 def estimation_pass(
@@ -219,19 +229,26 @@ def estimation_pass(
     covariance: CoefficientCovariance | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> None:
-    """One pass over the log: each chunk's predictions made once, for every consumer, compared
-    with the rewards in ``check``, and the model's residuals added to ``covariance``."""
+    """One pass over the log, in blocks of :data:`BLOCK` events whose columns stay in cache
+    while every consumer reads them: each block's predictions made once, for every consumer,
+    compared with the rewards in ``check``, and the model's residuals added to ``covariance``."""
     for chunk in source():
-        fold = q = None
-        if len(chunk) and model is not None:
-            fold = model.folds_of(chunk) if isinstance(model, RewardModel) else None
-            q = model.predict(chunk, fold)
-            if check is not None:
-                check.add(chunk, q, fold)
-            if covariance is not None and fold is not None:
-                covariance.add(chunk, fold)
         for consumer in consumers:
-            consumer.add(chunk, q, fold)
+            consumer.start(chunk)
+        start = 0
+        for block in blocks(chunk, BLOCK):
+            rows = slice(start, start + len(block))
+            start += len(block)
+            fold = q = None
+            if len(block) and model is not None:
+                fold = model.folds_of(block) if isinstance(model, RewardModel) else None
+                q = model.predict(block, fold)
+                if check is not None:
+                    check.add(block, q, fold)
+                if covariance is not None and fold is not None:
+                    covariance.add(block, fold)
+            for consumer in consumers:
+                consumer.add(block, rows, q, fold)
         if progress is not None:
             progress(len(chunk))
 
@@ -301,22 +318,11 @@ class EstimatorRun:
     def add(
         self, chunk: LoggedEvents, pi: FloatArray, q: FloatArray | None, fold: IntArray | None
     ) -> None:
-        """Add a chunk and the target's (checked) probabilities for it, in blocks of
-        :data:`BLOCK` events whose columns stay in cache between the steps."""
+        """Add a block of events, the target's (checked) probabilities for it, the reward
+        model's predictions and the events' folds."""
         self.skipped += chunk.skipped
-        for start in range(0, len(chunk), BLOCK):
-            rows = slice(start, start + BLOCK)
-            block = chunk if len(chunk) <= BLOCK else chunk.take(rows)
-            self._add_block(
-                block,
-                pi[rows],
-                None if q is None else q[rows],
-                None if fold is None else fold[rows],
-            )
-
-    def _add_block(
-        self, chunk: LoggedEvents, pi: FloatArray, q: FloatArray | None, fold: IntArray | None
-    ) -> None:
+        if not len(chunk):
+            return
         check_log(chunk, self.n_arms)
         self.n_arms = chunk.n_arms
         if self.uses_model and q is None:

@@ -469,11 +469,17 @@ class _BanditEvaluation:
         draws = replay_draws(self.seed)
 
         class Everyone:
-            def add(self, chunk: LoggedEvents, q: FloatArray | None, fold: IntArray | None) -> None:
-                u = draws.random(len(chunk))
+            def start(self, chunk: LoggedEvents) -> None:
+                u = draws.random(len(chunk))  # every candidate's replay draws with the same
                 observed.add(chunk)
                 for one in passes:
-                    one.add(chunk, q, fold, u)
+                    one.start(chunk, u)
+
+            def add(
+                self, block: LoggedEvents, rows: slice, q: FloatArray | None, fold: IntArray | None
+            ) -> None:
+                for one in passes:
+                    one.add(block, rows, q, fold)
 
         self.progress.stage(f"estimating {len(passes)} policies", events)
         estimation_pass(
@@ -521,17 +527,19 @@ class _CandidatePass:
     estimates: EstimatorRun | None
     replay: ReplayRun | None
 
-    def add(
-        self, chunk: LoggedEvents, q: FloatArray | None, fold: IntArray | None, u: FloatArray
-    ) -> None:
+    def start(self, chunk: LoggedEvents, u: FloatArray) -> None:
+        """The candidate's probabilities for the chunk (computed once), and its replay."""
         pi = self.run.probabilities(chunk)
-        if pi is not None:
-            pi = checked_target(pi, chunk)
-        if self.estimates is not None:
-            assert pi is not None
-            self.estimates.add(chunk, pi, q, fold)
+        self.pi = None if pi is None else checked_target(pi, chunk)
         if self.replay is not None:
-            self.replay.add(chunk, self.run.matches(chunk, pi, u))
+            self.replay.add(chunk, self.run.matches(chunk, self.pi, u))
+
+    def add(
+        self, block: LoggedEvents, rows: slice, q: FloatArray | None, fold: IntArray | None
+    ) -> None:
+        if self.estimates is not None:
+            assert self.pi is not None
+            self.estimates.add(block, self.pi[rows], q, fold)
 
     def report(self) -> CandidateReport:
         estimates = {} if self.estimates is None else self.estimates.estimates()

@@ -476,8 +476,12 @@ class _ChunkBuilder:
 
     def floats(self) -> int:
         """Context coordinates held so far (per-arm contexts make events large)."""
-        contexts = self.columns["contexts"]
-        return 0 if not contexts or contexts[0] is None else len(contexts) * contexts[0].size
+        contexts, first = self.columns["contexts"], self.layout.first
+        if not contexts or contexts[0] is None or first is None:
+            return 0
+        shape = first["context"]
+        assert isinstance(shape, tuple)
+        return len(contexts) * math.prod(shape)
 
     def add(self, record: Mapping[str, Any], position: int) -> None:
         layout = self.layout
@@ -492,7 +496,7 @@ class _ChunkBuilder:
         if not math.isfinite(reward):
             raise ValueError(f"reward must be a finite number, got {record['reward']!r}")
         probabilities = self.per_arm(record.get("probabilities"), "probabilities")
-        context = self.context(record.get("context"))
+        context, shape = self.context(record.get("context"))
         slot = slot_of(record)
         columns = [self.per_arm(record.get(name), name) for name in layout.arm_columns]
         for name, values in zip(layout.arm_columns, columns, strict=True):
@@ -500,7 +504,7 @@ class _ChunkBuilder:
                 raise ValueError(f"no arm column {name!r}")
         layout.check_like_the_first(
             probabilities=probabilities is not None,
-            context=None if context is None else context.shape,
+            context=shape,
             session_id="session_id" in record,
             slot=slot is not None,
         )
@@ -533,19 +537,28 @@ class _ChunkBuilder:
     def per_arm(self, values: object, name: str) -> list[float] | None:
         return None if values is None else arm_values(values, self.arm_names, name)
 
-    def context(self, context: object) -> FloatArray | None:
+    def context(self, context: object) -> tuple[Any, tuple[int, ...] | None]:
+        """The context as the chunk will stack it, and its shape. A list of numbers stays a
+        list, checked with the chunk (:meth:`finite`); one whose length differs from the first
+        event's is checked now, so that a number that is not finite is reported as such."""
         if context is None:
-            return None
+            return None, None
         if isinstance(context, Mapping):
             if self.layout.context_dim is None:
                 raise ValueError("dict contexts are hashed: give context_dim")
             from sdm_core.features import hash_features  # River, only for logs that need it
 
-            return hash_features(context, self.layout.context_dim)
+            x = hash_features(context, self.layout.context_dim)
+            return x, x.shape
+        first = self.layout.first
+        if isinstance(context, list) and (not context or not isinstance(context[0], list)):
+            shape = (len(context),)
+            if first is None or first["context"] == shape:
+                return context, shape
         x = np.asarray(context, dtype=np.float64)
         if not np.isfinite(x).all():
             raise ValueError("context must contain only finite numbers")
-        return x
+        return x, x.shape
 
     def build(self, skipped: int) -> LoggedEvents:
         c = self.columns
@@ -562,7 +575,9 @@ class _ChunkBuilder:
         if n and c["probabilities"][0] is not None:
             probabilities = self.finite(c["probabilities"], "probability", (n, K))
         if n and c["contexts"][0] is not None:
-            contexts = self.finite(c["contexts"], "context", (n, *c["contexts"][0].shape))
+            shape = self.layout.first["context"] if self.layout.first else ()
+            assert isinstance(shape, tuple)
+            contexts = self.finite(c["contexts"], "context", (n, *shape))
         return LoggedEvents(
             arm_names=self.arm_names,
             event_ids=np.array(c["event_ids"], dtype=np.str_),
@@ -586,7 +601,17 @@ class _ChunkBuilder:
     def finite(self, rows: list[Any], name: str, shape: tuple[int, ...]) -> FloatArray:
         """``rows`` as one array of ``shape``, or a ValueError naming the first row with a
         number that is not finite."""
-        values = np.array(rows, dtype=np.float64).reshape(shape)
+        try:
+            values = np.array(rows, dtype=np.float64).reshape(shape)
+        except (TypeError, ValueError):  # some row holds what is not a number
+            for i, row in enumerate(rows):
+                try:
+                    np.asarray(row, dtype=np.float64)
+                except (TypeError, ValueError):
+                    raise LogFormatError(
+                        f"{self.layout.where} {self.positions[i]}: {name} must contain only numbers"
+                    ) from None
+            raise
         bad = ~np.isfinite(values.reshape(len(values), -1)).all(axis=1)
         if bad.any():
             i = int(np.argmax(bad))
@@ -600,9 +625,12 @@ def arm_values(values: object, arm_names: Sequence[str], name: str) -> list[floa
     """A value for every arm, from a mapping by arm name or a list in the arms' order; a
     ValueError naming ``name`` otherwise."""
     if isinstance(values, Mapping):
-        if len(values) != len(arm_names) or not all(arm in values for arm in arm_names):
-            raise ValueError(f"{name} must give every arm of {list(arm_names)}")
-        return [float(values[arm]) for arm in arm_names]
+        if len(values) == len(arm_names):
+            try:
+                return [float(values[arm]) for arm in arm_names]
+            except KeyError:
+                pass
+        raise ValueError(f"{name} must give every arm of {list(arm_names)}")
     if isinstance(values, list | tuple) and len(values) == len(arm_names):
         return [float(value) for value in values]
     raise ValueError(
