@@ -14,7 +14,8 @@ may be given the same way (``reward_predictions``). Every answer has the logging
 observed value and a uniform-random baseline (``baseline_arm`` adds one); ``since`` and
 ``until`` restrict it to a time range. A log of multi-slot decisions is evaluated as a whole
 (every slot's decision is an event) and slot by slot, under ``slots`` (the most frequent slots
-with at least ``SDM_EVALUATE_MIN_EVENTS`` rewarded decisions); ``slot`` evaluates one slot alone.
+with at least ``SDM_EVALUATE_MIN_EVENTS`` rewarded decisions, as ``evaluate_log`` picks them);
+``slot`` evaluates one slot alone.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ from app.store.redis_store import RedisStore
 from sdm_core.ope import evaluate_log
 from sdm_core.ope.cache import PerEvent
 from sdm_core.ope.estimators import parse_estimators
-from sdm_core.ope.evaluate import DEFAULT_SEQUENTIAL, MAX_SLOTS, Evaluation, Progress
+from sdm_core.ope.evaluate import DEFAULT_SEQUENTIAL, Evaluation, Progress
 from sdm_core.ope.logs import LogFormatError
 from sdm_core.ope.targets import AnyCandidate, candidate_from
 
@@ -152,12 +153,10 @@ async def evaluate_policy(
             )
         candidates = [await resolve_candidate(store, config, c, rewarded) for c in body.candidates]
         deadline = time.monotonic() + settings.evaluate_timeout_seconds
-        slots = (
-            [] if body.slot is not None else frequent_slots(by_slot, settings.evaluate_min_events)
-        )
+        min_slot_events = settings.evaluate_min_events
         try:
             result = await asyncio.to_thread(
-                run_evaluation, log, config, candidates, body, slots, deadline
+                run_evaluation, log, config, candidates, body, min_slot_events, deadline
             )
         except DeadlineExceededError:
             raise ProblemError(
@@ -222,14 +221,6 @@ async def export_log(
     return rewarded, slots
 
 
-def frequent_slots(counts: Counter[str], min_events: int) -> list[str]:
-    """The slots evaluated one by one: the :data:`~sdm_core.ope.evaluate.MAX_SLOTS` most
-    frequent of those with at least ``min_events`` rewarded decisions (slot ids come from
-    clients)."""
-    frequent = counts.most_common(MAX_SLOTS)
-    return [slot for slot, n in frequent if n >= min_events]
-
-
 async def resolve_candidate(
     store: RedisStore, config: PolicyConfig, candidate: str | dict[str, Any], events: int
 ) -> AnyCandidate:
@@ -265,7 +256,7 @@ def run_evaluation(
     config: PolicyConfig,
     candidates: list[AnyCandidate],
     body: EvaluateRequest,
-    slots: list[str],
+    min_slot_events: int,
     deadline: float,
 ) -> Evaluation:
     """The evaluation itself, in a worker thread, stopped at the ``deadline``
@@ -291,7 +282,7 @@ def run_evaluation(
         since=seconds(body.since),
         until=seconds(body.until),
         slot=body.slot,
-        slots=slots,
+        min_slot_events=min_slot_events,
         n_states=config.n_states,
         gamma=body.gamma,
         bootstrap=body.bootstrap,

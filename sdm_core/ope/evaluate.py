@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -196,7 +196,6 @@ class Evaluation:
     since: float | None = None
     until: float | None = None
     slot: str | None = None
-    settings: dict[str, Any] = field(default_factory=dict)
 
     @property
     def candidates(self) -> list[CandidateReport]:
@@ -208,7 +207,6 @@ class Evaluation:
         summary = self.summary
         document = {
             **about,
-            **self.settings,
             "events": self.figures.events,
             "skipped": summary.skipped,
             "log": {
@@ -301,6 +299,10 @@ def evaluate_log(
         raise ValueError("no candidate to evaluate")
     check_bootstrap(bootstrap)
     check_model_options(reward_model, "per_arm" if structure == "auto" else structure, folds, ridge)
+    if estimators:  # a bad spec is told before the log is read
+        parse_estimators(
+            [e for e in estimators if e not in ("replay", *SEQUENTIAL_ESTIMATORS)] or ["ips"]
+        )
     given = [parse_distribution(candidate) for candidate in candidates]
     columns = [d.values.column for d in given if d is not None and d.values.column is not None]
     joins = {d.column: d.values for d in given if d is not None}
@@ -376,8 +378,7 @@ def evaluate_log(
         by_slot_figures = {}
         if slot is None and summary.slot_names:
             for name in reported:
-                part = LogView(cache, since, until, name)
-                by_slot_figures[name] = evaluate(part, part.counts()[0])
+                by_slot_figures[name] = evaluate(LogView(cache, since, until, name), by_slot[name])
         names = (*(e.spec for e in chosen), *(("replay",) if replayed else ()))
         return Evaluation(figures, by_slot_figures, summary, names, since, until, slot)
 

@@ -216,7 +216,6 @@ class LogSummary:
         slot_names, slot_counts: each slot and its number of events.
         arm_columns: the names of the arm columns.
         first_timestamp, last_timestamp: the range of the timestamps (NaN if none are logged).
-        logged_probabilities: whether the whole logging distribution is logged.
     """
 
     arm_names: tuple[str, ...]
@@ -230,7 +229,6 @@ class LogSummary:
     arm_columns: tuple[str, ...]
     first_timestamp: float
     last_timestamp: float
-    logged_probabilities: bool
 
     def to_json(self) -> str:
         return json.dumps({f.name: getattr(self, f.name) for f in fields(self)}, allow_nan=True)
@@ -293,7 +291,6 @@ class Summarizer:
             arm_columns=tuple(first.arm_columns),
             first_timestamp=self.first_timestamp if found else math.nan,
             last_timestamp=self.last_timestamp if found else math.nan,
-            logged_probabilities=first.probabilities is not None,
         )
 
 
