@@ -272,3 +272,7 @@ def test_the_endpoint_can_evaluate_a_time_range(embedded_service: Service, logge
         )
         bad = {"candidates": ["ucb"], "estimators": ["switch_dr:lambda=big"]}
         assert_problem(client.post(f"/v1/policies/{logged}/evaluate", json=bad), 422, "estimators")
+        bad = {"candidates": ["ucb"], "estimators": ["dr"], "reward_predictions": {"v0": [0.1] * 3}}
+        response = client.post(f"/v1/policies/{logged}/evaluate", json=bad, timeout=60)
+        assert_problem(response, 422, "reward_predictions")
+        assert "no values for event 'v1'" in response.json()["detail"]

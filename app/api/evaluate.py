@@ -168,7 +168,8 @@ async def evaluate_policy(
                 headers={"Retry-After": "1"},
             ) from None
         except (LogFormatError, ValueError) as error:
-            raise bad_input(str(error), "candidates") from None
+            field = "reward_predictions" if str(error).startswith("reward_predictions") else None
+            raise bad_input(str(error), field or "candidates") from None
     return result.to_dict(policy=name, seed=body.seed, bootstrap=body.bootstrap)
 
 

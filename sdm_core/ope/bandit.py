@@ -40,6 +40,7 @@ from sdm_core.ope.estimate import Estimate
 from sdm_core.ope.estimators import (
     BANDIT_ESTIMATORS,
     Estimator,
+    ModelVariance,
     Shared,
     Terms,
     parse_estimators,
@@ -352,16 +353,19 @@ class EstimatorRun:
         mean_w2 = (float(self.weights.M2[0, 0]) + n * mean_w**2) / n if n else math.nan
         return Shared(n, mean_w if n else math.nan, mean_w2, self.max_weight)
 
-    def model_variances(self, j: int) -> list[float]:
-        """The variance the model's error adds to each estimate estimator ``j`` considers."""
-        estimator = self.estimators[j]
-        if self.sensitivity is None or self.covariance is None or not estimator.model_variance:
-            return []
-        gradient, variance = self.sensitivity.gradient, self.covariance.variance
-        first, last = self.corrections[j], self.corrections[j + 1]
-        if first == last:  # DM: its weights are 0
-            return [variance(gradient())]
-        return [variance(gradient(k)) for k in range(first, last)]
+    def model_variance(self, j: int) -> ModelVariance | None:
+        """The variance the model's error adds to each estimate estimator ``j`` considers,
+        computed for the one it asks for."""
+        sensitivity, covariance = self.sensitivity, self.covariance
+        if sensitivity is None or covariance is None or not self.estimators[j].model_variance:
+            return None
+        first, last = int(self.corrections[j]), int(self.corrections[j + 1])
+
+        def variance(k: int) -> float:
+            # DM's weights are all 0: its gradient is the base alone
+            return covariance.variance(sensitivity.gradient(None if first == last else first + k))
+
+        return variance
 
     def estimates(self) -> dict[str, Estimate]:
         shared = self.shared()
@@ -387,7 +391,7 @@ class EstimatorRun:
             warnings = ["The log has no events: there is nothing to estimate from."]
             if n:
                 fit = estimator.fit(
-                    moments.mean, moments.covariance(), shared, self.model_variances(j)
+                    moments.mean, moments.covariance(), shared, self.model_variance(j)
                 )
                 value, se = fit.value, standard_error(fit.variance, n)
                 if fit.model_se:

@@ -44,9 +44,11 @@ Their ``lambda`` is a number, or ``None`` (``"auto"`` in a spec) for a data-driv
   bound, widest (least biased) first, each kept while its estimate lies within
   ``cnf_i + (sqrt(6) - 1) cnf_j`` of every one kept before; the last one kept wins. ``cnf`` is
   the half-width of a one-sided Student-t bound at level ``1 - delta``. SLOPE accepts a bias of
-  up to a few standard errors for a lower variance, which its interval does not show: on
-  simulated logs with an epsilon-greedy logger, SLOPE's clipped IPS covered the truth in 18% to
-  62% of the logs (the MSE choice: 92% to 93%). Prefer ``"mse"`` when the interval matters.
+  up to a few standard errors for a lower variance, which its interval does not show: on 200
+  simulated logs of 1,500 events with an epsilon-greedy logger (the slow coverage test's
+  setting), SLOPE's clipped IPS covered the truth in 18% and 62% of them (stochastic and
+  deterministic targets; the MSE choice: 93% and 92%). Prefer ``"mse"`` when the interval
+  matters.
 
 Every candidate's columns are accumulated in the one pass, so the choice costs no second pass;
 the interval is then that of the chosen estimator, as OBP's ``estimate_interval_with_tuning``.
@@ -103,6 +105,8 @@ from sdm_core.ope.logs import FloatArray, LoggedEvents
 from sdm_core.ope.numerics import chosen
 
 Tuning = Literal["slope", "mse"]
+#: The variance the reward model's error adds to an estimator's ``j``-th estimate.
+ModelVariance = Callable[[int], float]
 #: The candidates of a data-driven ``lambda``: weights above it are clipped, switched, shrunk.
 CLIP_LAMBDAS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, math.inf)
 #: Switch-DR's also include 0 (DM).
@@ -233,10 +237,11 @@ class Estimator:
         mean: FloatArray,
         covariance: FloatArray,
         shared: Shared,
-        model_variances: Sequence[float] = (),
+        model_variance: ModelVariance | None = None,
     ) -> Fit:
-        """By default, the mean of its one column. ``model_variances``: the variance the model's
-        error adds to each estimate it considers (empty without a fitted model)."""
+        """By default, the mean of its one column. ``model_variance(j)``: the variance the
+        model's error adds to the ``j``-th estimate it considers (``None`` without a fitted
+        model)."""
         return Fit(float(mean[0]), float(covariance[0, 0]), lambda means: means[:, 0])
 
     def warnings(self, fit: Fit, shared: Shared) -> list[str]:
@@ -269,7 +274,7 @@ class SNIPS(Estimator):
         mean: FloatArray,
         covariance: FloatArray,
         shared: Shared,
-        model_variances: Sequence[float] = (),
+        model_variance: ModelVariance | None = None,
     ) -> Fit:
         # V = mean(w r) / mean(w); its contributions by the delta method: w (r - V) / mean(w)
         return _ratio(mean, covariance, ratio=1, denominator=0)
@@ -291,15 +296,15 @@ class DM(Estimator):
         mean: FloatArray,
         covariance: FloatArray,
         shared: Shared,
-        model_variances: Sequence[float] = (),
+        model_variance: ModelVariance | None = None,
     ) -> Fit:
-        model_se = _model_se(model_variances, 0)
+        model_se = _model_se(model_variance, 0)
         return Fit(
             float(mean[0]),
             float(covariance[0, 0]),
             lambda means: means[:, 0],
             model_se=model_se,
-            diagnostics={"reward_model_se": model_se} if model_variances else {},
+            diagnostics={} if model_variance is None else {"reward_model_se": model_se},
         )
 
 
@@ -331,17 +336,16 @@ class SNDR(Estimator):
         mean: FloatArray,
         covariance: FloatArray,
         shared: Shared,
-        model_variances: Sequence[float] = (),
+        model_variance: ModelVariance | None = None,
     ) -> Fit:
         # V = mean(dm) + mean(w e) / mean(w), by the delta method
         return _ratio(mean, covariance, ratio=1, denominator=2, plain=0)
 
 
-def _model_se(model_variances: Sequence[float], j: int) -> float:
+def _model_se(model_variance: ModelVariance | None, j: int) -> float:
     """The standard error the model's error adds to estimate ``j`` (0 if unknown)."""
-    if not model_variances or not model_variances[j] >= 0.0:
-        return 0.0
-    return math.sqrt(model_variances[j])
+    variance = math.nan if model_variance is None else model_variance(j)
+    return math.sqrt(variance) if variance >= 0.0 else 0.0
 
 
 def _ratio(
@@ -474,7 +478,7 @@ class TunedEstimator(Estimator):
         mean: FloatArray,
         covariance: FloatArray,
         shared: Shared,
-        model_variances: Sequence[float] = (),
+        model_variance: ModelVariance | None = None,
     ) -> Fit:
         L = len(self.candidates)
         variances = np.diag(covariance)[:L]
@@ -485,12 +489,12 @@ class TunedEstimator(Estimator):
         else:
             bias = mean[L : 2 * L]
             best = least_mse(variances, bias, shared, self.delta)
-        model_se = _model_se(model_variances, best)
+        model_se = _model_se(model_variance, best)
         diagnostics = {
             "lambda": self.candidates[best],
             "modified_share": float(mean[self.n_columns() - L + best]),
         }
-        if model_variances:
+        if model_variance is not None:
             diagnostics["reward_model_se"] = model_se
         return Fit(
             float(mean[best]),
