@@ -233,7 +233,7 @@ def evaluation_rows(log: SyntheticLog, repeats: int) -> list[tuple[str, float, f
         parse = best_time(lambda: sum(len(c) for c in read_jsonl(jsonl)), 1) / sample
         read = best_time(lambda: sum(len(c) for c in read_parquet(parquet)), repeats) / log.n
     return [
-        ("read the log once", math.nan, read_once, "-"),
+        ("read the log once, into memory", math.nan, read_once, "-"),
         ("  + estimators, in memory", math.nan, own_cost, "-"),
         ("evaluate_log from Parquet", read_once + own_cost, streamed, "2x"),
         ("us/event: JSON lines, Parquet", 1e6 * read, 1e6 * parse, "-"),

@@ -47,6 +47,7 @@ from sdm_core.ope.estimators import (
 )
 from sdm_core.ope.logs import FloatArray, IntArray, LoggedEvents, blocks
 from sdm_core.ope.model_error import CoefficientCovariance, ModelCheck, Sensitivity
+from sdm_core.ope.numerics import squares
 from sdm_core.ope.reward_model import (
     REWARD_MODELS,
     STRUCTURES,
@@ -334,7 +335,7 @@ class EstimatorRun:
         self.max_weight = max(self.max_weight, float(t.w.max()))
         self.unsupported += unsupported_mass(chunk, pi)
         if self.uses_model:
-            self.squared_error += float(np.einsum("i,i->", t.residual, t.residual))
+            self.squared_error += squares(t.residual)
         replicated = []
         for estimator, moments in zip(self.estimators, self.moments, strict=True):
             columns = estimator.columns(t)

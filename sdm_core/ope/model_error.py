@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from sdm_core.ope.logs import FloatArray, IntArray, LoggedEvents
-from sdm_core.ope.numerics import chosen, matvec, thin_matmul
+from sdm_core.ope.numerics import chosen, matvec, squares, thin_matmul
 from sdm_core.ope.reward_model import (
     Predictions,
     RewardModel,
@@ -191,13 +191,12 @@ class ModelCheck:
         q_a = chosen(q, chunk.arms)
         self.n += len(r)
         residual = r - q_a
-        self.squared_error += float(residual @ residual)
+        self.squared_error += squares(residual)
         self.prediction_sum += float(q_a.sum())
         self.reward_sum += float(r.sum())
-        self.reward_squares += float(r @ r)
+        self.reward_squares += squares(r)
         if isinstance(self.model, RewardModel) and fold is not None:
-            constant = r - self.model.fold_means[fold]
-            self.constant_error += float(constant @ constant)
+            self.constant_error += squares(r - self.model.fold_means[fold])
 
     def report(self) -> ModelReport:
         n = self.n

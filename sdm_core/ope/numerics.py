@@ -52,3 +52,8 @@ def chosen(values: FloatArray, arms: IntArray) -> FloatArray:
         return picked
     fancy: FloatArray = values[np.arange(n), arms]
     return fancy
+
+
+def squares(x: FloatArray) -> float:
+    """``sum x_i^2``, without BLAS (its dot product too starts threads early)."""
+    return float(np.einsum("i,i->", x, x))
