@@ -266,7 +266,7 @@ def test_the_endpoint_can_evaluate_a_time_range(embedded_service: Service, logge
         assert response.status_code == 200, response.text
         later = sum(r["timestamp"] >= middle for r in records)
         assert response.json()["events"] == later and response.json()["since"] == middle
-        bad = {"candidates": ["ucb"], "baseline_arm": "nope"}
+        bad: dict[str, Any] = {"candidates": ["ucb"], "baseline_arm": "nope"}
         assert_problem(
             client.post(f"/v1/policies/{logged}/evaluate", json=bad), 422, "baseline_arm"
         )
