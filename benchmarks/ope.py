@@ -6,7 +6,7 @@ replicate, 10,000 replicates by default). The log is synthetic: K=10 arms, d=20 
 features, uniform logging, a stochastic (softmax) target whose probabilities are precomputed, in
 chunks of 100,000 events as :func:`sdm_core.ope.logs.read_parquet` yields them.
 
-Each row times :func:`sdm_core.ope.estimators.estimate_bandit` (point estimate and normal 95%
+Each row times :func:`sdm_core.ope.bandit.estimate_bandit` (point estimate and normal 95%
 interval, ``bootstrap=0``, validation and diagnostics included) against NumPy computing the same
 numbers on whole arrays, in the same run; the machine is shared and noisy, so only the ratios
 mean something. Besides the formula, ``estimate_bandit`` checks every row of the target's
@@ -50,6 +50,7 @@ import numpy as np
 from sdm_core.learner import Transition
 from sdm_core.ope import evaluate_log
 from sdm_core.ope.bandit import estimate_bandit
+from sdm_core.ope.evaluate import CandidateInput
 from sdm_core.ope.logs import (
     CHUNK_SIZE,
     FloatArray,
@@ -211,7 +212,7 @@ def write_jsonl(log: SyntheticLog, path: Path, events: int) -> None:
 def evaluation_rows(log: SyntheticLog, repeats: int) -> list[tuple[str, float, float, str]]:
     """``evaluate_log`` from Parquet against reading once plus the same on the log in memory;
     parsing JSON lines against reading Parquet, per event."""
-    candidates = [trained_linucb(log), "column:theirs,label=theirs"]
+    candidates: list[CandidateInput] = [trained_linucb(log), "column:theirs,label=theirs"]
     estimators = ["ips", "snips", "dr", "replay"]
     with tempfile.TemporaryDirectory() as directory:
         parquet = Path(directory) / "events.parquet"

@@ -21,7 +21,7 @@ from sdm_core.cli import app
 from sdm_core.learner import Transition
 from sdm_core.ope import evaluate_log
 from sdm_core.ope.cache import PerEvent
-from sdm_core.ope.evaluate import Progress
+from sdm_core.ope.evaluate import CandidateInput, Progress
 from sdm_core.ope.logs import read_parquet, read_summary
 from sdm_core.ope.targets import FixedDistribution
 from sdm_core.policies import make_policy, policy_from_dict
@@ -160,7 +160,7 @@ def test_a_log_with_slots_gives_overall_and_per_slot_figures(
     per_slot = np.zeros((len(kept["ids"]), 3, 3))
     for k, slot in enumerate(SLOTS):  # the last slot gets the arm-reversed distribution
         per_slot[:, :, k] = kept["pi"][:, ::-1] if slot == "bottom" else kept["pi"]
-    candidates = [FixedDistribution("per slot", per_slot), "ucb"]
+    candidates: list[CandidateInput] = [FixedDistribution("per slot", per_slot), "ucb"]
     evaluation = evaluate_log(path, candidates, ["ips", "dr", "replay"], bootstrap=50)
     document = evaluation.to_dict()
     assert set(document["slots"]) == set(SLOTS)

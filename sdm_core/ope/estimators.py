@@ -54,10 +54,12 @@ Every candidate's columns are accumulated in the one pass, so the choice costs n
 the interval is then that of the chosen estimator, as OBP's ``estimate_interval_with_tuning``.
 
 Intervals, both at 95% (:mod:`sdm_core.ope.uncertainty`): ``V +- 1.96 se``, ``se`` from the
-per-event contributions' variance; ratios (SNIPS, SNDR) by the delta method; DM adds the
-delta-method variance of its reward model (:class:`~sdm_core.ope.reward_model.ModelUncertainty`),
-since its per-event contributions alone treat ``q_hat`` as known. The bootstrap interval is
-the percentile interval of the Poisson bootstrap of the same columns.
+per-event contributions' variance; ratios (SNIPS, SNDR) by the delta method; DM, and Switch-DR
+and DRos where their weights are smaller than the importance weights, add the delta-method
+variance of the reward model's own error (:mod:`sdm_core.ope.model_error`), since their per-event
+contributions alone treat ``q_hat`` as known. The bootstrap interval is the percentile interval
+of the Poisson bootstrap of the same columns (DM's, Switch-DR's and DRos's replicates add a
+normal draw of the model's error).
 
 References:
     Yuta Saito, Shunsuke Aihara, Megumi Matsutani and Yusuke Narita. "Open Bandit Dataset and

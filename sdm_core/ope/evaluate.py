@@ -36,6 +36,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from sdm_core.learner import DiscretePolicy
 from sdm_core.ope.bandit import (
     EstimatorRun,
     check_model_options,
@@ -102,9 +103,8 @@ MAX_SLOTS = 20
 #: ... among those with at least this many events, unless told otherwise.
 MIN_SLOT_EVENTS = 30
 
-CandidateInput = (
-    str | Mapping[str, Any] | AnyCandidate | NDArray[Any] | Any  # a DiscretePolicy too
-)
+#: What a candidate may be given as (see :func:`~sdm_core.ope.targets.candidate_from`).
+CandidateInput = str | Mapping[str, Any] | DiscretePolicy | AnyCandidate | NDArray[Any]
 
 
 class Progress:
