@@ -109,12 +109,13 @@ from sdm_core.ope.numerics import chosen
 Tuning = Literal["slope", "mse"]
 #: The variance the reward model's error adds to an estimator's ``j``-th estimate.
 ModelVariance = Callable[[int], float]
-#: The candidates of a data-driven ``lambda``: weights above it are clipped, switched, shrunk.
-CLIP_LAMBDAS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0, 1000.0, math.inf)
+#: The candidates of a data-driven ``lambda``: weights above it are clipped, switched, shrunk
+#: (every candidate costs a few columns of the pass: a coarse grid, as OBP's examples use).
+CLIP_LAMBDAS = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 1000.0, math.inf)
 #: Switch-DR's also include 0 (DM).
 SWITCH_LAMBDAS = (0.0, *CLIP_LAMBDAS)
 #: Shrinkage ``lambda w / (w^2 + lambda)`` leaves ``w`` nearly whole for ``w^2 << lambda``.
-SHRINKAGE_LAMBDAS = (0.0, 0.1, 1.0, 10.0, 100.0, 1e3, 1e4, 1e5, 1e6, math.inf)
+SHRINKAGE_LAMBDAS = (0.0, 1.0, 10.0, 100.0, 1e3, 1e4, 1e6, math.inf)
 #: SLOPE++'s constant (Tucker and Lee 2021).
 SLOPE_C = math.sqrt(6.0) - 1.0
 #: A tuned estimator warns when its ``lambda`` changes the weights of more than this share.
