@@ -1,5 +1,5 @@
 # sdm on one Docker host: Redis with an append-only file, API replicas behind an nginx load
-# balancer, and `sdm loadtest` under the "loadtest" profile (README: "Deploying with docker
+# balancer, and `sdm loadtest` under the "loadtest" profile (docs/deployment.md: "Docker
 # compose").
 #
 #   SDM_API_KEYS="admin:<key>,client:<key>" docker compose up -d --build
@@ -45,6 +45,12 @@ services:
       SDM_MAX_CONTEXT_DIM:
       SDM_MAX_STATES:
       SDM_KEEP_ALIVE_SECONDS:  # 75 s: above nginx's upstream keepalive_timeout (60 s)
+      SDM_WORKER_HEALTHCHECK_SECONDS:
+      SDM_MAX_LOG_ENTRY_BYTES:
+      SDM_MAX_MODEL_NUMBERS:
+      SDM_PUBLIC_DOCS:
+      SDM_PUBLIC_METRICS:
+      SDM_ALLOWED_HOSTS:
       SDM_EVALUATE_MAX_EVENTS:
       SDM_EVALUATE_MIN_EVENTS:
       SDM_EVALUATE_TIMEOUT_SECONDS:

@@ -4,14 +4,12 @@ Each API process keeps the ``sdm_core`` policy of every policy it serves, rebuil
 when the model version there has moved on. The version is checked at most every
 ``model_refresh_seconds``, so a decision costs one Redis round trip (the atomic write of the
 event), and a process decides with a model at most that old. Rewards are applied in Redis by
-one atomic script each; default rewards by a sweeper that every process runs (the script claims
-each due event once, so several sweepers never apply one twice).
+one atomic script each; default rewards by the sweeper (:mod:`app.sweeper`).
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import hashlib
 import logging
 import time
@@ -20,17 +18,20 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-from redis.exceptions import ConnectionError as RedisConnectionError
-from redis.exceptions import TimeoutError as RedisTimeoutError
+from redis.exceptions import RedisError
 
 from app import metrics
-from app.errors import ProblemError, bad_input, storage_unavailable
+from app.errors import ProblemError, bad_input, redis_unavailable, storage_unavailable
 from app.featurize import context_vector
 from app.policy_config import PolicyConfig
 from app.schemas import DecideRequest, DecideResponse
 from app.settings import Settings
-from app.store.redis_store import PolicyNotFoundError, RedisStore, RewardStatus
-from sdm_core.bandits import ThompsonSampling
+from app.store.redis_store import (
+    EntryTooLargeError,
+    PolicyNotFoundError,
+    RedisStore,
+    RewardStatus,
+)
 from sdm_core.learner import Decision, DiscretePolicy
 
 log = logging.getLogger("sdm.engine")
@@ -121,7 +122,7 @@ class DecisionEngine:
     async def decide(self, name: str, request: DecideRequest) -> DecideResponse:
         cached = await self.cached_policy(name)
         config = cached.config
-        if config.kind == "qlearning":
+        if config.observes == "state":
             return await self.decide_step(cached, request)
         if request.session_id is not None or request.state is not None:
             field = "session_id" if request.session_id is not None else "state"
@@ -132,7 +133,7 @@ class DecisionEngine:
         decision = cached.policy.select(x, EventDraw(event_id), eligible)
         record = decision_record(cached, event_id, decision, request, context=request.context)
         learned_x = None
-        if config.kind == "linucb" and x is not None:
+        if config.observes == "context" and x is not None:
             learned_x = x[decision.arm] if x.ndim == 2 else x
         return decide_response(await self.record(config, decision.arm, learned_x, record))
 
@@ -151,8 +152,12 @@ class DecisionEngine:
             stored = await self.store.record_decision(
                 config, event_id, arm, learned_x, record, deferred=deferred
             )
-        except (RedisConnectionError, RedisTimeoutError):
+        except RedisError as error:
+            if not redis_unavailable(error):
+                raise
             raise storage_unavailable(event_id) from None
+        except EntryTooLargeError as error:
+            raise ProblemError(413, "Context too large", str(error), "context") from None
         if stored is not None:  # this event id was decided before: the same answer
             return stored
         metrics.DECISIONS.labels(policy=config.name, arm=config.arms[arm]).inc()
@@ -182,7 +187,9 @@ class DecisionEngine:
             stored = await self.store.record_step(
                 config, event_id, request.session_id, decision.arm, request.state, record
             )
-        except (RedisConnectionError, RedisTimeoutError):
+        except RedisError as error:
+            if not redis_unavailable(error):
+                raise
             raise storage_unavailable(event_id) from None
         if stored.outcome not in ("ok", "exists"):
             raise session_conflict(request.session_id, stored.outcome, stored.data["detail"])
@@ -202,14 +209,17 @@ class DecisionEngine:
         changes; the v1 route answers 404 for it, the Personalizer routes 204)."""
         cached = await self.cached_policy(name)
         config, policy = cached.config, cached.policy
-        if config.kind == "qlearning":
+        if config.observes == "state":
             return await self.reward_step(config, event_id, reward, next_state, done)
         if next_state is not None or done:
             field = "next_state" if next_state is not None else "done"
             raise bad_input(f"{field} is for sessions of a qlearning policy", field)
-        bernoulli = isinstance(policy, ThompsonSampling) and policy.likelihood == "bernoulli"
-        if bernoulli and not 0.0 <= reward <= 1.0:
-            raise bad_input("bernoulli Thompson sampling learns rewards in [0, 1]", "reward")
+        if abs(reward) > config.reward_bound:
+            bound = config.reward_bound
+            raise bad_input(f"this policy learns rewards in [{-bound:g}, {bound:g}]", "reward")
+        low, high = policy.reward_range()
+        if not low <= reward <= high:
+            raise bad_input(f"this policy learns rewards in [{low:g}, {high:g}]", "reward")
         status, arm = await self.store.record_reward(config.name, event_id, reward)
         arm_name = "" if arm is None else config.arms[arm]
         metrics.REWARDS.labels(policy=name, arm=arm_name, status=status).inc()
@@ -248,36 +258,6 @@ class DecisionEngine:
         arm_name = "" if arm is None else config.arms[arm]
         metrics.REWARDS.labels(policy=config.name, arm=arm_name, status=status).inc()
         return status
-
-    async def apply_due_defaults(self) -> int:
-        """Apply every default reward that is due, for every policy; the number applied."""
-        total = 0
-        for config in await self.store.list_configs():
-            while True:
-                applied, taken = await self.store.apply_default_rewards(
-                    config, self.settings.sweep_batch
-                )
-                total += applied
-                if applied:
-                    metrics.DEFAULTED.labels(policy=config.name).inc(applied)
-                if taken < self.settings.sweep_batch:
-                    break
-        return total
-
-    async def run_sweeper(self, stop: asyncio.Event) -> None:
-        """Apply due default rewards every ``sweep_interval_seconds`` until ``stop`` is set.
-
-        A flag, not task cancellation, ends the loop: on Python 3.11 ``asyncio.wait_for`` inside
-        redis-py can swallow a cancellation that lands as a command completes.
-        """
-        while not stop.is_set():
-            try:
-                await self.apply_due_defaults()
-            except Exception:  # Redis down or a transient fault: try again next interval
-                log.warning("default-reward sweep failed; retrying", exc_info=True)
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(self.settings.sweep_interval_seconds):
-                    await stop.wait()
 
 
 def decision_record(

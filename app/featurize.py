@@ -26,7 +26,7 @@ def context_vector(
         return None
     if context is None:
         raise bad_input(f"this policy needs a context of dimension {dim}", "context")
-    per_arm = [(config.n_arms, dim)] if config.kind == "linucb" else []
+    per_arm = [(config.n_arms, dim)]  # x_{t,k}: one row per arm
     if config.shared_model and isinstance(context, Mapping):
         raise bad_input(
             f"this policy's model is shared by its arms: it needs one context row per arm, "
@@ -35,7 +35,10 @@ def context_vector(
         )
     if isinstance(context, Mapping):
         return hash_features(context, dim)
-    x = np.asarray(context, dtype=np.float64)
+    try:
+        x = np.asarray(context, dtype=np.float64)
+    except ValueError:  # rows of different lengths
+        raise bad_input("context rows must all have the same length", "context") from None
     shapes = per_arm if config.shared_model else [(dim,), *per_arm]
     if x.shape not in shapes:
         expected = " or ".join(str(list(shape)) for shape in shapes)

@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
+import typing
 from dataclasses import dataclass
 from statistics import NormalDist
 from typing import Any, ClassVar, Literal, Protocol
@@ -90,6 +92,12 @@ class DiscretePolicy:
     algorithm: ClassVar[str]
     #: What the policy decides on (generic code reads this, never the concrete class).
     observes: ClassVar[Observes] = "nothing"
+    #: How its state changes with one reward, as the service applies it in Redis: ``counts``
+    #: (per-arm count and reward sum), ``linucb`` (also a ridge regression ``A``, ``b`` per
+    #: model) or ``qlearning`` (a table ``Q``, ``visits`` over states); ``None``: not served.
+    update_rule: ClassVar[str | None] = "counts"
+    #: The hyperparameters that update needs (the service stores them beside the state).
+    update_parameters: ClassVar[tuple[str, ...]] = ()
     #: State fields recomputed from the others after loading, never serialized.
     derived_fields: ClassVar[tuple[str, ...]] = ()
 
@@ -97,6 +105,7 @@ class DiscretePolicy:
     exploration: float = 0.0
 
     def __post_init__(self) -> None:
+        check_hyperparameters(self)
         if self.n_arms < 1:
             raise ValueError(f"n_arms must be at least 1, got {self.n_arms}")
         if not 0.0 <= self.exploration <= 1.0:
@@ -164,7 +173,35 @@ class DiscretePolicy:
         """Validate the context; context-free policies accept and ignore any context."""
         return None
 
+    def greedy_actions(self, observations: ArrayLike | None, n: int) -> IntArray:
+        """The action the learned estimates rank first for each of ``n`` observations (no
+        exploration, no bonus; ties to the lowest action)."""
+        raise NotImplementedError
+
+    def scores(self, obs: ArrayLike | None) -> FloatArray:
+        """The score of each action the policy ranks by (its probabilities unless it has
+        finer ones, such as LinUCB's upper confidence bounds)."""
+        return self.probabilities(obs)
+
+    def reward_range(self) -> tuple[float, float]:
+        """The rewards this policy can learn."""
+        return (-math.inf, math.inf)
+
+    @property
+    def bootstraps(self) -> bool:
+        """Whether it learns from where a step led (a next state), not the reward alone."""
+        return False
+
     # -- state as plain JSON values ------------------------------------------------------------
+
+    def state_arrays(self) -> dict[str, FloatArray]:
+        """The learned state (what :meth:`to_dict` serializes, as arrays): its layout is the
+        policy's fields, so a store keeps them under these names."""
+        return {
+            f.name: np.asarray(getattr(self, f.name), dtype=np.float64)
+            for f in dataclasses.fields(self)
+            if not f.init and f.name not in self.derived_fields
+        }
 
     def to_dict(self) -> dict[str, Any]:
         """Hyperparameters and learned state as JSON-serializable values (no pickle)."""
@@ -215,6 +252,57 @@ class DiscretePolicy:
             raise ValueError(f"arm must be in [0, {self.n_arms}), got {arm}")
         if not math.isfinite(reward):
             raise ValueError(f"reward must be a finite number, got {reward}")
+
+
+def check_hyperparameters(policy: DiscretePolicy) -> None:
+    """``ValueError`` naming the first hyperparameter (constructor argument) whose value is not
+    of its annotated type: an integer (not a float or a bool), a finite number, a bool, one of a
+    ``Literal``'s values, or ``None`` where the annotation allows it. Ranges are each
+    algorithm's own checks."""
+    hints = typing.get_type_hints(type(policy))
+    for f in dataclasses.fields(policy):
+        if f.init:
+            check_hyperparameter(f.name, getattr(policy, f.name), hints[f.name])
+
+
+def check_hyperparameter(name: str, value: object, annotation: object) -> None:
+    union = typing.get_origin(annotation) in (typing.Union, types.UnionType)
+    options = typing.get_args(annotation) if union else (annotation,)
+    if any(accepts(option, value) for option in options):
+        return
+    wanted = " or ".join(describe(option) for option in options)
+    raise ValueError(f"{name} must be {wanted}, got {value!r}")
+
+
+def accepts(annotation: object, value: object) -> bool:
+    if annotation is type(None):
+        return value is None
+    if annotation is bool:
+        return isinstance(value, bool | np.bool_)
+    if annotation is int:
+        return isinstance(value, int | np.integer) and not isinstance(value, bool)
+    if annotation is float:
+        number = isinstance(value, int | float | np.integer | np.floating)
+        return number and not isinstance(value, bool) and math.isfinite(value)  # type: ignore[arg-type]
+    if annotation is str:
+        return isinstance(value, str)
+    if typing.get_origin(annotation) is Literal:
+        return value in typing.get_args(annotation)
+    return True  # another type: the algorithm checks it
+
+
+def describe(annotation: object) -> str:
+    names: dict[object, str] = {
+        type(None): "null",
+        bool: "true or false",
+        int: "an integer",
+        float: "a finite number",
+    }
+    if annotation in names:
+        return names[annotation]
+    if typing.get_origin(annotation) is Literal:
+        return "one of " + ", ".join(repr(v) for v in typing.get_args(annotation))
+    return getattr(annotation, "__name__", str(annotation))
 
 
 def eligible_mask(eligible: ArrayLike, n_arms: int) -> BoolArray:

@@ -50,7 +50,6 @@ from app.personalizer.schemas import (
 from app.policy_config import PolicyConfig
 from app.settings import Settings
 from app.store.redis_store import ActivateStatus, PolicyNotFoundError
-from sdm_core.bandits import LinUCB
 from sdm_core.features import action_contexts
 
 #: A fresh loop's settings: Personalizer's defaults (10 minutes' wait, default reward 0, 20%
@@ -155,10 +154,18 @@ class PersonalizerLoop:
     async def policy(self) -> CachedPolicy:
         """The loop's policy, created with the default settings if there is none yet."""
         try:
-            return await self.engine.cached_policy(self.name)
+            cached = await self.engine.cached_policy(self.name)
         except PolicyNotFoundError:
             await self.store.create_policy(loop_config(self.settings, DEFAULT_CONFIGURATION))
-            return await self.engine.cached_policy(self.name)  # ours, or a racing process's
+            cached = await self.engine.cached_policy(self.name)  # ours, or a racing process's
+        if cached.config.personalizer is None:  # a v1 policy took the name before it was reserved
+            raise ProblemError(
+                409,
+                "Policy name taken",
+                f"the policy {self.name!r} was created by POST /v1/policies, not by these "
+                "routes; delete it, or point SDM_PERSONALIZER_POLICY at another name",
+            )
+        return cached
 
     # -- configuration ---------------------------------------------------------------------
 
@@ -216,7 +223,9 @@ class PersonalizerLoop:
         check_slots(slots, actions)
         rows = [contexts(cached.config, context, actions, slot) for slot in slots]
         event_id = event_id or uuid.uuid4().hex
-        await self.store.remember_slots(cached.config, event_id, [slot.id for slot in slots])
+        await self.store.remember_slots(
+            cached.config, cached.epoch, event_id, [slot.id for slot in slots]
+        )
         taken: set[str] = set()
         chosen: list[tuple[str, str | None]] = []
         for slot, x in zip(slots, rows, strict=True):
@@ -254,7 +263,6 @@ class PersonalizerLoop:
         """One decision among ``actions`` (their rows ``x``), recorded; the stored one if
         ``event_id`` was ranked before."""
         config, policy = cached.config, cached.policy
-        assert isinstance(policy, LinUCB)
         ids = [action.id for action in actions]
         m = len(ids)
         eligible = np.zeros(config.n_arms, dtype=bool)
@@ -264,7 +272,7 @@ class PersonalizerLoop:
                 "InvalidRankRequest", "every action is excluded; leave one", "excludedActions"
             )
         decision = policy.select(x, EventDraw(event_id), eligible)
-        p, scores = decision.probabilities, policy.upper_bounds(x)
+        p, scores = decision.probabilities, policy.scores(x)
         # The chosen action first, then by probability and score; excluded ones last (p = 0).
         order = sorted(
             range(m), key=lambda k: (k != decision.arm, not eligible[k], -p[k], -scores[k])
@@ -317,8 +325,8 @@ class PersonalizerLoop:
         return await self.store.activate(self.name, event_id)
 
     async def activate_slots(self, event_id: str) -> list[ActivateStatus]:
-        await self.policy()
-        slots = await self.store.remembered_slots(self.name, event_id)
+        cached = await self.policy()
+        slots = await self.store.remembered_slots(self.name, cached.epoch, event_id)
         if slots is None:
             return ["unknown"]
         return [await self.store.activate(self.name, slot_event(event_id, s)) for s in slots]

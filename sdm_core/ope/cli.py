@@ -36,6 +36,13 @@ log_app = typer.Typer(
 )
 
 
+@log_app.callback()
+def log_group() -> None:
+    """Logged decisions: convert a log to its columnar form."""
+    # A callback keeps ``log`` a group of subcommands (``sdm log convert``): a Typer app with a
+    # single command and no callback would be that command itself.
+
+
 class _Bar(evaluation.Progress):
     """A rich bar per pass over the log, on stderr (drawn only on a terminal)."""
 
