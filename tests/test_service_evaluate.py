@@ -19,7 +19,7 @@ from sdm_core.cli import app
 from sdm_core.envs import ContextualVisitors, LandingPageMDP
 from sdm_core.ope import evaluate_log
 from sdm_core.ope.targets import FixedDistribution
-from tests.servers import Service
+from tests.servers import Service, running
 from tests.test_service_api import assert_problem
 
 ARMS = ["spring-sale", "new-arrivals", "bestsellers"]
@@ -276,3 +276,25 @@ def test_the_endpoint_can_evaluate_a_time_range(embedded_service: Service, logge
         response = client.post(f"/v1/policies/{logged}/evaluate", json=bad, timeout=60)
         assert_problem(response, 422, "reward_predictions")
         assert "no values for event 'v1'" in response.json()["detail"]
+        # the events of the range are the ones counted against the minimum of 100
+        late = records[-50]["timestamp"]
+        response = client.post(
+            f"/v1/policies/{logged}/evaluate", json={"candidates": ["ucb"], "since": late}
+        )
+        assert_problem(response, 422, "name")
+        assert (
+            "50 decisions with a learned reward in its log in the time range asked for"
+            in (response.json()["detail"])
+        )
+
+
+def test_the_time_budget_covers_the_export(tmp_path: Path) -> None:
+    """``SDM_EVALUATE_TIMEOUT_SECONDS`` bounds the whole request: an export that runs past it
+    is stopped there (a 503 that says so), not only the estimation after it."""
+    service = Service(tmp_path / "service", env={"SDM_EVALUATE_TIMEOUT_SECONDS": "0.000001"})
+    with running(service), service.client() as client:
+        name = logged_run(client, events=120)
+        response = client.post(f"/v1/policies/{name}/evaluate", json={"candidates": ["ucb"]})
+    assert_problem(response, 503, "max_events")
+    assert "while exporting the log" in response.json()["detail"]
+    assert response.headers["retry-after"] == "1"

@@ -5,7 +5,9 @@ at most ``SDM_EVALUATE_MAX_EVENTS`` decisions, and runs :func:`sdm_core.ope.eval
 in a worker thread: the same call on the same file contents as ``sdm evaluate --log`` on the
 export, so both give the same numbers. The log is read once into its columnar cache, memory
 stays flat (every pass streams the cache), and a run longer than
-``SDM_EVALUATE_TIMEOUT_SECONDS`` is stopped with a 503.
+``SDM_EVALUATE_TIMEOUT_SECONDS``, the export included, is stopped with a 503. With ``since``, the
+export starts at that time (less :data:`EXPORT_MARGIN_SECONDS`), so that the cap on the events
+read applies to the range asked for, not to the start of the log.
 
 A candidate is a spec, a config or ``to_dict()``, ``{"policy": "<name>"}`` (that live policy as it
 is now), or another system's policy as its distribution for each logged event,
@@ -48,6 +50,11 @@ from sdm_core.ope.logs import LogFormatError
 from sdm_core.ope.targets import AnyCandidate, candidate_from
 
 router = APIRouter(prefix="/v1/policies", tags=["evaluation"])
+
+#: How much earlier than ``since`` the export starts: the log's entries are stamped by Redis's
+#: clock, a decision's ``timestamp`` by its API process's; this covers any skew between them
+#: (``evaluate_log`` then keeps exactly the decisions from ``since`` on).
+EXPORT_MARGIN_SECONDS = 60.0
 
 CandidateConfig = Annotated[
     str | dict[str, Any],
@@ -136,41 +143,51 @@ async def evaluate_policy(
         raise policy_not_found(name)
     check_options(config, body)
     limit = min(body.max_events or settings.evaluate_max_events, settings.evaluate_max_events)
+    deadline = time.monotonic() + settings.evaluate_timeout_seconds  # the export is part of it
+    since, until = seconds(body.since), seconds(body.until)
     with tempfile.TemporaryDirectory(prefix="sdm-evaluate-") as directory:
         log = Path(directory) / "events.jsonl"
-        rewarded, by_slot = await export_log(store, name, log, limit)
+        try:
+            rewarded, by_slot = await export_log(store, name, log, limit, since, until, deadline)
+        except DeadlineExceededError as stopped:
+            raise too_long(settings.evaluate_timeout_seconds, str(stopped)) from None
+        where = "" if since is None and until is None else " in the time range asked for"
         if body.slot is not None:
             if body.slot not in by_slot:
-                raise bad_input(f"the log has no decision of slot {body.slot!r}", "slot")
+                raise bad_input(f"the log has no decision of slot {body.slot!r}{where}", "slot")
             rewarded = by_slot[body.slot]
         if rewarded < settings.evaluate_min_events:
             raise ProblemError(
                 422,
                 "Log too small",
-                f"policy {name!r} has {rewarded} decisions with a learned reward in its log; "
-                f"an evaluation needs at least {settings.evaluate_min_events}",
+                f"policy {name!r} has {rewarded} decisions with a learned reward in its log"
+                f"{where}; an evaluation needs at least {settings.evaluate_min_events}",
                 "name",
             )
         candidates = [await resolve_candidate(store, config, c, rewarded) for c in body.candidates]
-        deadline = time.monotonic() + settings.evaluate_timeout_seconds
         min_slot_events = settings.evaluate_min_events
         try:
             result = await asyncio.to_thread(
                 run_evaluation, log, config, candidates, body, min_slot_events, deadline
             )
-        except DeadlineExceededError:
-            raise ProblemError(
-                503,
-                "Evaluation too long",
-                f"the evaluation ran past {settings.evaluate_timeout_seconds} s; evaluate fewer "
-                "events (max_events), candidates or bootstrap replicates",
-                "max_events",
-                headers={"Retry-After": "1"},
-            ) from None
+        except DeadlineExceededError as stopped:
+            raise too_long(settings.evaluate_timeout_seconds, str(stopped)) from None
         except (LogFormatError, ValueError) as error:
             field = "reward_predictions" if str(error).startswith("reward_predictions") else None
             raise bad_input(str(error), field or "candidates") from None
     return result.to_dict(policy=name, seed=body.seed, bootstrap=body.bootstrap)
+
+
+def too_long(timeout: float, stage: str) -> ProblemError:
+    """The 503 of an evaluation that ran past its time budget, saying where it was."""
+    return ProblemError(
+        503,
+        "Evaluation too long",
+        f"the evaluation ran past {timeout} s {stage}; evaluate fewer events (max_events, "
+        "since, until), candidates or bootstrap replicates",
+        "max_events",
+        headers={"Retry-After": "1"},
+    )
 
 
 def check_options(config: PolicyConfig, body: EvaluateRequest) -> None:
@@ -207,15 +224,31 @@ def seconds(moment: float | datetime | None) -> float | None:
 
 
 async def export_log(
-    store: RedisStore, name: str, path: Path, limit: int
+    store: RedisStore,
+    name: str,
+    path: Path,
+    limit: int,
+    since: float | None,
+    until: float | None,
+    deadline: float,
 ) -> tuple[int, Counter[str]]:
-    """Write the joined log to ``path``: the number of decisions with a learned reward, and the
-    number of them in each slot of multi-slot ranks."""
-    rewarded, slots = 0, Counter[str]()
+    """Write the joined log to ``path``, from ``since`` (less :data:`EXPORT_MARGIN_SECONDS`)
+    on: the number of decisions with a learned reward from ``since`` to ``until``, and the
+    number of them in each slot of multi-slot ranks. ``DeadlineExceededError`` once
+    ``time.monotonic()`` passes ``deadline``."""
+    rewarded, slots, read = 0, Counter[str](), 0
+    start = None if since is None else since - EXPORT_MARGIN_SECONDS
     with path.open("w") as file:
-        async for record in joined_records(store, name, limit):
+        async for record in joined_records(store, name, limit, start):
+            if time.monotonic() > deadline:
+                raise DeadlineExceededError(f"while exporting the log ({read:,} decisions read)")
             file.write(json.dumps(record) + "\n")  # the lines GET .../events exports
-            if record["reward_status"] in ("accepted", "defaulted"):
+            read += 1
+            stamp = record.get("timestamp")
+            outside = isinstance(stamp, int | float) and (
+                (since is not None and stamp < since) or (until is not None and stamp >= until)
+            )
+            if record["reward_status"] in ("accepted", "defaulted") and not outside:
                 rewarded += 1
                 if "slot_id" in record:
                     slots[record["slot_id"]] += 1
@@ -266,7 +299,7 @@ def run_evaluation(
     class Deadline(Progress):
         def advance(self, events: int) -> None:
             if time.monotonic() > deadline:
-                raise DeadlineExceededError
+                raise DeadlineExceededError("while evaluating the candidates")
 
     predictions = body.reward_predictions
     return evaluate_log(
