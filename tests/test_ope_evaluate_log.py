@@ -9,6 +9,7 @@ import json
 import re
 import subprocess
 import sys
+import tomllib
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,7 @@ from sdm_core.ope.evaluate import CandidateInput, Progress
 from sdm_core.ope.logs import read_parquet, read_summary
 from sdm_core.ope.targets import FixedDistribution
 from sdm_core.policies import make_policy, policy_from_dict
+from tests.servers import REPO
 
 ARMS = ["a", "b", "c"]
 SLOTS = ["top", "middle", "bottom"]
@@ -332,6 +334,17 @@ def test_sdm_log_convert_writes_the_parquet_form_every_pass_reads(
     joined = evaluate_log(parquet, ["column:joined,label=theirs"], bootstrap=20)
     logged_column = evaluate_log(parquet, ["column:their_policy,label=theirs"], bootstrap=20)
     assert joined.to_dict()["candidates"] == logged_column.to_dict()["candidates"]
+
+
+def test_sdm_log_convert_is_a_command_of_the_installed_sdm() -> None:
+    """``log`` is one of the package's ``sdm.commands`` entry points (what an installed ``sdm``
+    lists), a group whose subcommand is ``convert``."""
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    assert project["entry-points"]["sdm.commands"]["log"] == "sdm_core.ope.cli:log_app"
+    listed = CliRunner().invoke(app, ["--help"])
+    assert listed.exit_code == 0 and "log" in listed.output
+    result = CliRunner().invoke(app, ["log", "convert", "--help"])
+    assert result.exit_code == 0 and "--arm-column" in result.output
 
 
 @pytest.mark.parametrize(

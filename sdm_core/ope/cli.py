@@ -98,6 +98,10 @@ def parse_time(text: str | None, option: str) -> float | None:
     return (moment if moment.tzinfo else moment.replace(tzinfo=UTC)).timestamp()
 
 
+def _utc(seconds: float) -> str:
+    return datetime.fromtimestamp(seconds, UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
+
+
 def _choice(value: str, allowed: tuple[str, ...], option: str) -> str:
     if value not in allowed:
         fail(f"{option} must be one of {', '.join(allowed)}, got {value!r}")
@@ -274,8 +278,12 @@ def convert_command(
     chunk_size: Annotated[int, typer.Option(help="Events read at a time.")] = CHUNK_SIZE,
     progress: Annotated[bool, typer.Option(help="Show progress on stderr.")] = True,
 ) -> None:
-    """Read a log once and write its columnar (Parquet) form, which every later pass reads in
-    a small fraction of the time: sdm evaluate --log events.parquet."""
+    """Write a log's columnar (Parquet) form, read back in a fraction of the time.
+
+    The log is parsed once; every later pass of every candidate reads the Parquet file
+    (sdm evaluate --log events.parquet), with the slots, the arm columns and the joined side
+    files kept as columns.
+    """
     if not source.is_file():
         fail(f"no log file {source}")
     joins = {}
@@ -304,7 +312,7 @@ def convert_command(
         fail(str(error))
     span = ""
     if not math.isnan(summary.first_timestamp):
-        span = f", from {summary.first_timestamp:.0f} to {summary.last_timestamp:.0f} s"
+        span = f", from {_utc(summary.first_timestamp)} to {_utc(summary.last_timestamp)}"
     typer.echo(
         f"{target}: {summary.events:,} events ({summary.skipped:,} without a learned reward "
         f"skipped), {len(summary.arm_names)} arms{span}"
