@@ -214,9 +214,9 @@ class ModelCheck:
         if not rmse < constant_rmse:
             found.append(
                 f"The reward model predicts no better than a constant ({where}: RMSE "
-                f"{rmse:.4g} against {constant_rmse:.4g}): DM is then no better than the mean "
-                "reward, and the DR family's correction does all the work (try another reward "
-                "model, or features that explain the reward)."
+                f"{rmse:.4g} against {constant_rmse:.4g}): DM rests on a model the log does not "
+                "support, and the DR family gains little from it (try another reward model, a "
+                "larger ridge penalty, or features that explain the reward)."
             )
         gap = abs(mean_prediction - mean_reward)
         if gap > 3.0 * spread / math.sqrt(n) and gap > 0.1 * abs(mean_reward):
