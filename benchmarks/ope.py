@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from sdm_core.learner import Transition
+from sdm_core.learner import Z_95, Transition
 from sdm_core.ope import evaluate_log
 from sdm_core.ope.bandit import estimate_bandit
 from sdm_core.ope.evaluate import CandidateInput
@@ -61,7 +61,6 @@ from sdm_core.ope.logs import (
     write_parquet,
 )
 from sdm_core.ope.reward_model import assign_folds, fit_reward_model
-from sdm_core.ope.uncertainty import Z_95
 from sdm_core.policies import make_policy
 
 K, D = 10, 20

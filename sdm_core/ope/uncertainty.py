@@ -43,17 +43,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from statistics import NormalDist
 
 import numpy as np
 from numpy.typing import NDArray
 
+from sdm_core.learner import Z_95  # the library's one normal quantile
 from sdm_core.ope.hashing import seeded, splitmix64
 from sdm_core.ope.logs import FloatArray
 from sdm_core.ope.numerics import thin_matmul
 
-#: The normal quantile of a two-sided 95% interval (1.96).
-Z_95 = NormalDist().inv_cdf(0.975)
 #: The effective sample size below which an estimate is flagged: this share of ``n`` (or the
 #: estimator's own floor, whichever is larger).
 ESS_SHARE = 0.01
