@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import uuid
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -276,6 +277,21 @@ def test_the_endpoint_can_evaluate_a_time_range(embedded_service: Service, logge
         response = client.post(f"/v1/policies/{logged}/evaluate", json=bad, timeout=60)
         assert_problem(response, 422, "reward_predictions")
         assert "no values for event 'v1'" in response.json()["detail"]
+        # a date and time without a zone is UTC, as sdm evaluate reads it
+        k = len(records) // 3
+        between = (records[k - 1]["timestamp"] + records[k]["timestamp"]) / 2
+        naive = datetime.fromtimestamp(between, UTC).replace(tzinfo=None).isoformat()
+        request = {**request, "since": naive}
+        response = client.post(f"/v1/policies/{logged}/evaluate", json=request, timeout=120)
+        assert response.status_code == 200, response.text
+        assert response.json()["events"] == len(records) - k
+        url = f"/v1/policies/{logged}/evaluate"
+        infinite = '{"candidates": ["ucb"], "since": Infinity}'  # what Python's json writes
+        headers = {"content-type": "application/json"}
+        assert_problem(client.post(url, content=infinite, headers=headers), 422)
+        far = client.post(url, json={"candidates": ["ucb"], "since": 1e300})  # past any stream id
+        assert_problem(far, 422, "name")
+        assert "has 0 decisions" in far.json()["detail"]
         # the events of the range are the ones counted against the minimum of 100
         late = records[-50]["timestamp"]
         response = client.post(

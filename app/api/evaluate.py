@@ -27,12 +27,12 @@ import json
 import tempfile
 import time
 from collections import Counter
-from datetime import datetime
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, FiniteFloat
 
 from app.api.deps import SettingsDep, StoreDep
 from app.api.events import joined_records
@@ -66,8 +66,13 @@ CandidateConfig = Annotated[
     ),
 ]
 Moment = Annotated[
-    float | datetime, Field(description="Seconds since the epoch, or an ISO 8601 date and time.")
+    FiniteFloat | datetime,
+    Field(
+        description="Seconds since the epoch, or an ISO 8601 date and time (UTC unless it says)."
+    ),
 ]
+#: The latest export start a Redis stream id can hold (its milliseconds are 64-bit).
+LATEST_START = 1e15
 
 
 class EvaluateRequest(BaseModel):
@@ -218,8 +223,10 @@ def check_options(config: PolicyConfig, body: EvaluateRequest) -> None:
 
 
 def seconds(moment: float | datetime | None) -> float | None:
+    """Seconds since the epoch; a date and time without a zone is UTC, as ``sdm evaluate``
+    reads it."""
     if isinstance(moment, datetime):
-        return moment.timestamp()
+        return (moment if moment.tzinfo else moment.replace(tzinfo=UTC)).timestamp()
     return moment
 
 
@@ -237,7 +244,7 @@ async def export_log(
     number of them in each slot of multi-slot ranks. ``DeadlineExceededError`` once
     ``time.monotonic()`` passes ``deadline``."""
     rewarded, slots, read = 0, Counter[str](), 0
-    start = None if since is None else since - EXPORT_MARGIN_SECONDS
+    start = None if since is None else min(since - EXPORT_MARGIN_SECONDS, LATEST_START)
     with path.open("w") as file:
         async for record in joined_records(store, name, limit, start):
             if time.monotonic() > deadline:
