@@ -1,5 +1,5 @@
 # The documentation site: `mkdocs serve` to read it locally, `mkdocs build --strict` to build it
-# into site/ (scripts/test does, and tests/test_docs.py checks that it builds without a warning).
+# into site/ (scripts/test does, and tests/service/test_docs.py checks that it builds without a warning).
 site_name: sdm
 site_description: Sequential decision making, as a library and a self-hosted decision service.
 docs_dir: docs
@@ -82,6 +82,7 @@ nav:
       - Policy gradients: policy-gradients.md
   - Service:
       - HTTP API: api.md
+      - Dashboard: dashboard.md
       - Sessions: sessions.md
       - Personalizer: personalizer.md
       - Deployment: deployment.md

@@ -20,8 +20,8 @@ from starlette.types import ASGIApp
 from threadpoolctl import threadpool_limits
 
 import sdm_core
-from app import errors
-from app.api import decisions, evaluate, events, health, policies, rewards
+from app import dashboard, errors
+from app.api import decisions, evaluate, events, health, policies, rewards, series
 from app.engine import DecisionEngine
 from app.hotpath import HotPath
 from app.lifecycle import PARENT_PID, DataDirLock, die_with_parent_process
@@ -32,6 +32,7 @@ from app.settings import Settings
 from app.store.embedded import EmbeddedRedis
 from app.store.redis_store import RedisStore
 from app.sweeper import Sweeper
+from app.timeseries import Sampler, SeriesSettings
 from sdm_core.features import hasher
 
 DESCRIPTION = """
@@ -88,11 +89,13 @@ def create_app(settings: Settings | None = None) -> ASGIApp:
         gc.freeze()
         stop = asyncio.Event()
         sweeper = asyncio.create_task(Sweeper(store, settings).run(stop))
+        sampler = asyncio.create_task(Sampler(store, SeriesSettings()).run(stop))
         try:
             yield
         finally:
             stop.set()
             await sweeper
+            await sampler
             await store.close()
             if embedded is not None:
                 embedded.shutdown()
@@ -104,10 +107,13 @@ def create_app(settings: Settings | None = None) -> ASGIApp:
         version=sdm_core.__version__,
         description=DESCRIPTION,
         lifespan=lifespan,
+        docs_url=None,  # served from bundled assets by app.dashboard
+        redoc_url=None,
     )
     app.state.settings = settings
     errors.install(app)
-    routers = (policies, decisions, rewards, events, evaluate, health)
+    routers = (policies, decisions, rewards, events, evaluate, series, health)
     for router in (*(module.router for module in routers), *personalizer.routers):
         app.include_router(router)
+    dashboard.install(app)
     return Gate(HotPath(app), settings)

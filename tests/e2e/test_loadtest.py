@@ -16,16 +16,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from loadtests.report import (
-    Check,
-    build_report,
-    check_policy,
-    q_policy_values,
-    read_history,
-    read_stats,
-    session_references,
-    write_report,
-)
+from loadtests.check import Check, check_policy
+from loadtests.locust_stats import read_history, read_stats
+from loadtests.oracle import q_policy_values, session_references
+from loadtests.report import build_report, write_report
 from loadtests.runner import LoadtestOptions, run_loadtest
 from loadtests.scenario import BANDITS, SESSIONS
 from loadtests.tally import ClientView, PolicyTally, read_tallies, write_tallies
@@ -255,7 +249,14 @@ ROUTES = {f"{route} {key}" for route in ("decide", "rewards") for key in (*BANDI
 
 
 def assert_sound_report(out: Path, report: dict[str, Any]) -> None:
-    for name in ("report.md", "report.json", "latency.png", "regret.png", "returns.png"):
+    for name in (
+        "report.md",
+        "report.json",
+        "report.html",
+        "latency.png",
+        "regret.png",
+        "returns.png",
+    ):
         assert (out / name).stat().st_size > 0, name
     for name in ("latency.png", "regret.png", "returns.png"):
         assert (out / name).read_bytes()[:8] == PNG_SIGNATURE

@@ -21,7 +21,7 @@ from sdm_core.envs import ContextualVisitors, LandingPageMDP
 from sdm_core.ope import evaluate_log
 from sdm_core.ope.targets import FixedDistribution
 from tests.servers import Service, running
-from tests.test_service_api import assert_problem
+from tests.service.test_service_api import assert_problem
 
 ARMS = ["spring-sale", "new-arrivals", "bestsellers"]
 ENV = ContextualVisitors.random(n_pages=3, seed=0, link="linear")

@@ -20,7 +20,7 @@ from sdm_core.ope.reward_model import (
     fit_reward_model,
 )
 from sdm_core.ope.targets import FixedDistribution
-from tests.test_ope_estimators import log_of, rows_target
+from tests.core.test_ope_estimators import log_of, rows_target
 
 
 def sigmoid(z: FloatArray) -> FloatArray:

@@ -314,7 +314,10 @@ def test_models_too_large_to_serve_quickly_are_refused(embedded_service: Service
 def test_idle_policies_cost_the_sweeper_almost_nothing(
     own_redis: RedisServer, tmp_path: Path
 ) -> None:
-    service = Service(tmp_path, redis_url=own_redis.url, workers=2)
+    # The sweeper alone: the dashboard's sampler (two reads per policy per round, counted in
+    # tests/service/test_dashboard.py) is off here.
+    off = {"SDM_TIMESERIES_INTERVAL_SECONDS": "0"}
+    service = Service(tmp_path, redis_url=own_redis.url, workers=2, env=off)
     admin = own_redis.client()
     with running(service), service.client() as client:
         names = [created(client, name=f"idle-{i:03d}-{uuid.uuid4().hex[:6]}") for i in range(200)]
@@ -501,7 +504,7 @@ def test_docs_and_metrics_need_a_key_when_keys_are_set(keyed: Service, tmp_path:
 def test_malformed_api_keys_stop_the_service_at_start(
     tmp_path: Path, keys: str, message: str
 ) -> None:
-    from tests.test_service_auth import serve
+    from tests.service.test_service_auth import serve
 
     result = serve(tmp_path, "--port", "1", keys=keys)
     assert result.returncode == 2, result.stderr

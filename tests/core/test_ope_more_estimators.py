@@ -1,7 +1,7 @@
 """The estimators Open Bandit Pipeline's users reach for: clipped IPS, SNDR, Switch-DR and DR with
 optimistic shrinkage, each against a plain NumPy expression of its formula, their data-driven
 ``lambda`` against NumPy versions of OBP's SLOPE and MSE tuning, and how they are named.
-(Their interval coverage is checked with the others' in tests/test_ope_estimators.py.)"""
+(Their interval coverage is checked with the others' in tests/core/test_ope_estimators.py.)"""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ from sdm_core.ope.estimators import (
 )
 from sdm_core.ope.logs import FloatArray, LoggedEvents
 from sdm_core.ope.reward_model import SuppliedPredictions
-from tests.test_ope_estimators import log_of, once, rows_target
+from tests.core.test_ope_estimators import log_of, once, rows_target
 
 Z = 1.959963984540054
 N = 4000

@@ -17,7 +17,7 @@ from sdm_core.ope.targets import (
     parse_candidate,
 )
 from sdm_core.policies import ALGORITHMS
-from tests.test_ope_replay import env_log
+from tests.core.test_ope_replay import env_log
 
 #: Every algorithm that learns one-shot decisions (the ones that learn sessions are evaluated on
 #: logs of sessions by the sequential estimators, which take fixed policies).
