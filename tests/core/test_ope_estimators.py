@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 
 from sdm_core.envs import all_visitors, make_env
-from sdm_core.learner import DiscretePolicy, Transition
+from sdm_core.learner import DiscretePolicy, FloatArray, IntArray, Transition
+from sdm_core.ope.bandit import estimate_bandit
 from sdm_core.ope.estimate import Estimate
-from sdm_core.ope.estimators import BANDIT_ESTIMATORS, estimate_bandit
-from sdm_core.ope.logs import FloatArray, IntArray, LoggedEvents
+from sdm_core.ope.estimators import BANDIT_ESTIMATORS
+from sdm_core.ope.logs import LoggedEvents
 from sdm_core.ope.reward_model import assign_folds, fit_reward_model
 from sdm_core.ope.uncertainty import PoissonBootstrap, StreamingMoments, poisson_weights
 from sdm_core.policies import make_policy
@@ -402,7 +403,10 @@ def test_ridge_reward_model_is_cross_fitted_and_recovers_a_linear_model() -> Non
     np.testing.assert_allclose(q, np.einsum("nkd,kd->nk", x, theta) + 0.3, atol=1e-3)
 
 
-def test_logistic_reward_model_solves_the_penalised_likelihood() -> None:
+def test_logistic_reward_model_solves_the_penalised_likelihood_with_a_free_intercept() -> None:
+    """The coefficients are penalized, the intercept is not: at the optimum the intercept's
+    score is zero, so the mean prediction on each model's training events is their mean reward
+    (what keeps the model calibrated on rare rewards)."""
     rng = np.random.default_rng(6)
     n = 3000
     x = rng.normal(size=(n, 2))
@@ -418,8 +422,10 @@ def test_logistic_reward_model_solves_the_penalised_likelihood() -> None:
             rows = (fold != f) & (arms == arm)
             phi = np.column_stack([x[rows], np.ones(int(rows.sum()))])
             p = 1 / (1 + np.exp(-phi @ model.theta[f, arm]))
-            gradient = phi.T @ (rewards[rows] - p) - 1.0 * model.theta[f, arm]
+            penalty = np.array([1.0, 1.0, 0.0])  # ridge=1.0 on every coefficient but one
+            gradient = phi.T @ (rewards[rows] - p) - penalty * model.theta[f, arm]
             assert np.abs(gradient).max() < 1e-5  # the penalised score is zero: converged
+            assert p.mean() == pytest.approx(rewards[rows].mean(), abs=1e-8)
             np.testing.assert_allclose(model.theta[f, arm], truth[arm], atol=0.35)
 
 
@@ -485,18 +491,27 @@ def simulated_log(logger: FloatArray, n: int, seed: int) -> tuple[LoggedEvents, 
     return log, who
 
 
+#: The estimators OBP users reach for besides, as a user gets them (a data-driven lambda).
+MORE_ESTIMATORS = ("clipped_ips", "sndr", "switch_dr", "dr_os")
+
+
 def coverage_run(
-    logger: str, exploration: float, seeds: int, n: int, bootstrap: int = 200
+    logger: str,
+    exploration: float,
+    seeds: int,
+    n: int,
+    bootstrap: int = 200,
+    estimators: tuple[str, ...] = BANDIT_ESTIMATORS,
 ) -> dict[str, dict[str, float]]:
     """Each estimator's normal and bootstrap coverage of the truth, mean error and RMSE."""
     target_policy = linucb(exploration, 3000, seed=12345)
     pi = everyone(target_policy)
     truth = true_value(pi)
     logged = logging_probabilities(logger)
-    estimates: dict[str, list[Estimate]] = {name: [] for name in BANDIT_ESTIMATORS}
+    estimates: dict[str, list[Estimate]] = {name: [] for name in estimators}
     for seed in range(seeds):
         log, who = simulated_log(logged, n, seed)
-        result = estimate_bandit(once(log), rows_target(pi[who]), bootstrap=bootstrap)
+        result = estimate_bandit(once(log), rows_target(pi[who]), estimators, bootstrap=bootstrap)
         for name, estimate in result.items():
             estimates[name].append(estimate)
     summary = {}
@@ -524,8 +539,13 @@ def test_intervals_cover_the_exact_truth_at_their_nominal_rate(
     logs is sqrt(0.95 * 0.05 / 1000) = 0.007 (0.015 at 200 logs), so [0.88, 0.99] allows for
     sampling noise and the normal approximation's slight undercoverage with skewed importance
     weights (0.93-0.97 measured here), yet fails an interval 25% too narrow (it covers 87%) or
-    35% too wide (99.2%)."""
-    summary = coverage_run(logger, exploration, seeds=1000, n=1500)
+    35% too wide (99.2%). The estimators OBP users reach for besides (clipped IPS, SNDR,
+    Switch-DR, DRos, their lambda chosen from the data) are held to the same bounds: the
+    data-driven choice keeps the bias small next to the standard error, and where Switch-DR and
+    DRos lean on the reward model their intervals include its own error, as DM's do."""
+    summary = coverage_run(
+        logger, exploration, seeds=1000, n=1500, estimators=(*BANDIT_ESTIMATORS, *MORE_ESTIMATORS)
+    )
     for name, figures in summary.items():
         assert 0.88 <= figures["normal"] <= 0.99, (name, summary)
         assert 0.88 <= figures["bootstrap"] <= 0.99, (name, summary)

@@ -14,9 +14,7 @@ import numpy as np
 
 from sdm_core import policies
 from sdm_core.envs import make_env
-from sdm_core.ope.evaluate import evaluate
-from sdm_core.ope.logs import read_jsonl
-from sdm_core.ope.targets import parse_candidate
+from sdm_core.ope import evaluate_log
 from sdm_core.simulation import simulate
 from tests.calls import decide, reward
 from tests.servers import REPO, Service, running
@@ -59,14 +57,10 @@ def test_a_toy_algorithm_runs_through_simulation_evaluation_and_the_service(
             log = tmp_path / "toy.jsonl"
             log.write_text(client.get("/v1/policies/toy/events").text)
 
-        arms = ["a", "b", "c"]
-        candidates = [parse_candidate(spec, arm_names=arms) for spec in (TOY, "ucb")]
-        reports = evaluate(
-            lambda: read_jsonl(log, arm_names=arms), candidates, ["ips", "snips"], sequential=False
-        )
-        by_label = {report.label: report for report in reports}
+        evaluation = evaluate_log(log, [TOY, "ucb"], ["ips", "snips"], arm_names=["a", "b", "c"])
+        by_label = {report.label: report for report in evaluation.candidates}
         assert set(by_label) == {TOY, "ucb"}
-        for report in reports:
+        for report in evaluation.candidates:
             estimate = report.estimates["snips"]
             assert 0.0 <= estimate.value <= 1.0 and np.isfinite(estimate.value)
         assert json.loads(log.read_text().splitlines()[0])["propensity"] > 0
