@@ -1,113 +1,348 @@
-"""Library speed: LinUCB and UCB select+update against bare NumPy loops, measured in one run.
+"""Library speed: every bandit's select+update against a lean NumPy loop and River, in one run.
 
-docs/design.md's bar: LinUCB (K=10, d=20) and UCB each within 1.5x of a bare NumPy reference loop
-that computes the same decisions with no API around it. Prints the time per round of each and
-the ratio; the machine is noisy, so only the ratio is meaningful.
+DESIGN.md's bar: every bandit's select+update within 1.5x of a lean bare NumPy loop of the same
+algorithm (the leanest a peer would write) and faster than River's counterpart in the same run;
+LinUCB (K=10, d=20) at least 10x faster than River's ``LinUCBDisjoint``.
 
-    .venv/bin/python benchmarks/bandits.py [--rounds 20000] [--repeats 5]
+Each lean loop keeps only what its algorithm needs (LinUCB: ``A^-1``, ``theta``, no ``A`` beside
+them and no ``b``; the context-free bandits: counts and sums), allocates nothing it does not
+use, and sets no error state per round, but makes the same decisions as sdm on the same seed:
+the same scores, exact ties split at random with one uniform from the same generator, drawn
+only when there is a tie (or, for epsilon-greedy and Thompson sampling, a distribution to draw
+from: one uniform through the inverse CDF, as sdm logs a propensity for it). The benchmark
+checks that: each row says whether sdm's arms equal the lean loop's, round by round.
+
+River's counterparts: ``UCB`` (its ``delta`` set to sqrt(2) gives sdm's bonus
+``sqrt(4 log t / n)``), ``EpsilonGreedy`` (``burn_in=1``: each arm once first, as sdm does),
+``ThompsonSampling`` with ``proba.Beta`` priors, ``LinUCBDisjoint`` (contexts as dicts, built
+before timing), and for ETC, which River does not have, ``EpsilonGreedy(epsilon=0,
+burn_in=m)``: m pulls of each arm, then greedy on the means, sdm's rule. River's decisions come
+from its own generator, so only its time is compared.
+
+sdm's Thompson sampling states the probability of each arm (its propensity) from ``n_draws``
+posterior draws per decision (1,000 by default, estimated anew after each reward); River's and
+the textbook's draw one sample per arm and cannot state a propensity. The lean loop does sdm's
+work; the River row shows the price of the propensity.
+
+Times are the best of ``--repeats`` runs of the whole loop (``timeit``), the variants of a case
+interleaved so that load on the shared machine hits them alike; only the ratios are meaningful.
+
+    .venv/bin/python benchmarks/bandits.py [--rounds 5000] [--repeats 5] [--cases ucb,linucb]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import time
 import timeit
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from river import bandit as river_bandit
+from river import proba as river_proba
 
-from sdm_core.bandits import UCB, LinUCB
+from sdm_core.bandits import UCB, EpsilonGreedy, ExploreThenCommit, LinUCB, ThompsonSampling
+from sdm_core.bandits.etc import default_m
 from sdm_core.bandits.linucb import alpha_for
 
 K, D = 10, 20
+EPSILON = 0.1
+N_DRAWS = 1000  # ThompsonSampling's default
+SEED = 0
+
+Arms = list[int]
 
 
-def linucb_reference(contexts: np.ndarray, rewards: np.ndarray) -> list[int]:
-    """Algorithm 3 as a bare loop: score all arms, argmax, lines 12-13, A^-1 by Sherman-Morrison."""
-    alpha = alpha_for(0.05)
-    A = np.tile(np.eye(D), (K, 1, 1))
-    A_inv = np.tile(np.eye(D), (K, 1, 1))
-    b = np.zeros((K, D))
-    theta = np.zeros((K, D))
-    arms = []
-    for x, r in zip(contexts, rewards, strict=True):
-        A_inv_x = A_inv @ x
-        k = int(np.argmax(theta @ x + alpha * np.sqrt((A_inv_x * x).sum(axis=1))))
-        v = A_inv_x[k]
-        A[k] += np.outer(x, x)
-        b[k] += r[k] * x
-        A_inv[k] -= np.outer(v, v) / (1.0 + x @ v)
-        theta[k] = A_inv[k] @ b[k]
-        arms.append(k)
-    return arms
+@dataclass
+class Data:
+    """One run's inputs: Bernoulli rewards of every arm each round, and LinUCB's contexts."""
+
+    bernoulli: np.ndarray  # (T, K) in {0, 1}
+    contexts: np.ndarray  # (T, D)
+    linear: np.ndarray  # (T, K): x_t . theta_k + noise
+    context_dicts: list[dict[int, float]]  # the contexts as River takes them
+
+    @classmethod
+    def make(cls, rounds: int) -> Data:
+        rng = np.random.default_rng(SEED)
+        bernoulli = (rng.random((rounds, K)) < np.linspace(0.2, 0.6, K)).astype(np.float64)
+        contexts = rng.normal(size=(rounds, D)) / math.sqrt(D)
+        theta = rng.normal(size=(K, D))
+        linear = contexts @ theta.T + 0.1 * rng.normal(size=(rounds, K))
+        dicts = [dict(enumerate(x.tolist())) for x in contexts]
+        return cls(bernoulli, contexts, linear, dicts)
 
 
-def linucb_library(contexts: np.ndarray, rewards: np.ndarray) -> list[int]:
-    policy = LinUCB(n_arms=K, context_dim=D)
-    rng = np.random.default_rng(0)
-    arms = []
-    for x, r in zip(contexts, rewards, strict=True):
-        k = policy.select(x, rng).arm
-        policy.update(x, k, float(r[k]))
-        arms.append(k)
-    return arms
+# -- lean loops: the same decisions, nothing else --------------------------------------------
 
 
-def ucb_reference(rewards: np.ndarray) -> list[int]:
-    """Algorithm 2 with delta = 1/t^2 as a bare loop over counts and sums."""
+def etc_lean(rewards: np.ndarray, m: int) -> Arms:
+    """Algorithm 1: the least-played arm for mK rounds, then the best empirical mean (sdm keeps
+    taking the best current mean after mK, and so does this loop)."""
+    rng = np.random.default_rng(SEED)
     n = np.zeros(K)
     s = np.zeros(K)
+    explore = m * K
     arms = []
-    for t, r in enumerate(rewards, start=1):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            bounds = np.where(n > 0, s / n + np.sqrt(4.0 * math.log(t) / n), np.inf)
-        k = int(np.argmax(bounds))
+    for t, r in enumerate(rewards):
+        if t < explore:
+            best = n == n.min()
+            k = int(best.argmax())
+        else:
+            mu = s / n
+            k = int(mu.argmax())
+            best = mu == mu[k]
+        ties = np.count_nonzero(best)
+        if ties > 1:
+            k = int(np.flatnonzero(best)[int(rng.random() * ties)])
         n[k] += 1.0
         s[k] += r[k]
         arms.append(k)
     return arms
 
 
-def ucb_library(rewards: np.ndarray) -> list[int]:
-    policy = UCB(n_arms=K)
-    rng = np.random.default_rng(0)
+def ucb_lean(rewards: np.ndarray) -> Arms:
+    """Algorithm 2 with delta = 1/t^2: each arm once first, then argmax mu + sqrt(4 log t / n)."""
+    rng = np.random.default_rng(SEED)
+    n = np.zeros(K)
+    s = np.zeros(K)
     arms = []
-    for r in rewards:
-        k = policy.select(None, rng).arm
-        policy.update(None, k, float(r[k]))
+    for t, r in enumerate(rewards, start=1):
+        if t <= K:  # unplayed arms have an infinite bound
+            best = n == 0.0
+            k = int(best.argmax())
+        else:
+            bounds = s / n + np.sqrt(4.0 * math.log(t) / n)
+            k = int(bounds.argmax())
+            best = bounds == bounds[k]
+        ties = np.count_nonzero(best)
+        if ties > 1:
+            k = int(np.flatnonzero(best)[int(rng.random() * ties)])
+        n[k] += 1.0
+        s[k] += r[k]
         arms.append(k)
     return arms
 
 
-def best_time(run: Callable[[], list[int]], repeats: int) -> float:
-    """The fastest of ``repeats`` runs, in seconds."""
-    return min(timeit.repeat(run, number=1, repeat=repeats))
+def epsilon_greedy_lean(rewards: np.ndarray) -> Arms:
+    """Greedy on the means (unplayed arms first) with probability 1 - eps, else uniform: one
+    uniform through the inverse CDF of that distribution."""
+    rng = np.random.default_rng(SEED)
+    n = np.zeros(K)
+    s = np.zeros(K)
+    unplayed = K
+    spread = EPSILON / K
+    arms = []
+    for r in rewards:
+        if unplayed:
+            best = n == 0.0
+        else:
+            mu = s / n
+            best = mu == mu.max()
+        p = best * ((1.0 - EPSILON) / np.count_nonzero(best)) + spread
+        cdf = np.cumsum(p)
+        k = int(np.searchsorted(cdf, rng.random() * cdf[-1], side="right"))
+        if n[k] == 0.0:
+            unplayed -= 1
+        n[k] += 1.0
+        s[k] += r[k]
+        arms.append(k)
+    return arms
+
+
+def thompson_lean(rewards: np.ndarray) -> Arms:
+    """Beta-Bernoulli Thompson sampling with stated propensities: P(k is best) from N_DRAWS
+    posterior draws seeded by the round, then one uniform through its inverse CDF."""
+    rng = np.random.default_rng(SEED)
+    n = np.zeros(K)
+    s = np.zeros(K)
+    arms = []
+    for t, r in enumerate(rewards):
+        draws = np.random.default_rng([SEED, t]).beta(1.0 + s, 1.0 + n - s, size=(N_DRAWS, K))
+        p = np.bincount(draws.argmax(axis=1), minlength=K) / N_DRAWS
+        k = int(p.argmax())
+        if p[k] != 1.0:
+            cdf = np.cumsum(p)
+            k = int(np.searchsorted(cdf, rng.random() * cdf[-1], side="right"))
+        n[k] += 1.0
+        s[k] += r[k]
+        arms.append(k)
+    return arms
+
+
+def linucb_lean(contexts: np.ndarray, rewards: np.ndarray) -> Arms:
+    """Algorithm 3 keeping A^-1 (Sherman-Morrison) and theta (the recursive least-squares step
+    theta += A'^-1 x (r - theta.x)), no A and no b."""
+    rng = np.random.default_rng(SEED)
+    alpha = alpha_for(0.05)
+    A_inv = np.tile(np.eye(D), (K, 1, 1))
+    theta = np.zeros((K, D))
+    arms = []
+    for x, r in zip(contexts, rewards, strict=True):
+        A_inv_x = A_inv @ x
+        bounds = theta @ x + alpha * np.sqrt(A_inv_x @ x)
+        k = int(bounds.argmax())
+        best = bounds == bounds[k]
+        ties = np.count_nonzero(best)
+        if ties > 1:
+            k = int(np.flatnonzero(best)[int(rng.random() * ties)])
+        v = A_inv_x[k]
+        w = v / (1.0 + x @ v)  # (A + x x^T)^-1 x
+        A_inv[k] -= v[:, None] * w
+        theta[k] += (r[k] - theta[k] @ x) * w
+        arms.append(k)
+    return arms
+
+
+# -- sdm ---------------------------------------------------------------------------------------
+
+
+def sdm_loop(policy: Any, contexts: np.ndarray | None, rewards: np.ndarray) -> Arms:
+    rng = np.random.default_rng(SEED)
+    arms = []
+    if contexts is None:
+        for r in rewards:
+            k = policy.select(None, rng).arm
+            policy.update(None, k, r[k])
+            arms.append(k)
+    else:
+        for x, r in zip(contexts, rewards, strict=True):
+            k = policy.select(x, rng).arm
+            policy.update(x, k, r[k])
+            arms.append(k)
+    return arms
+
+
+# -- River -------------------------------------------------------------------------------------
+
+
+def river_loop(policy: Any, rewards: np.ndarray) -> Arms:
+    arm_ids = list(range(K))
+    arms = []
+    for r in rewards:
+        k = policy.pull(arm_ids)
+        policy.update(k, r[k])
+        arms.append(k)
+    return arms
+
+
+def river_contextual_loop(policy: Any, contexts: list[dict[int, float]], rewards: Any) -> Arms:
+    arm_ids = list(range(K))
+    arms = []
+    for x, r in zip(contexts, rewards, strict=True):
+        k = policy.pull(arm_ids, context=x)
+        policy.update(k, x, r[k])
+        arms.append(k)
+    return arms
+
+
+# -- the run -----------------------------------------------------------------------------------
+
+
+@dataclass
+class Case:
+    name: str
+    lean: Callable[[], Arms]
+    sdm: Callable[[], Arms]
+    river: Callable[[], Arms]
+    river_name: str
+
+
+def cases(data: Data) -> dict[str, Case]:
+    rounds = len(data.bernoulli)
+    m = default_m(rounds, K)
+    bern, linear = data.bernoulli, data.linear
+    bern_lists, linear_lists = bern.tolist(), linear.tolist()  # River takes Python numbers
+    return {
+        "etc": Case(
+            f"ETC K={K} m={m}",
+            lambda: etc_lean(bern, m),
+            lambda: sdm_loop(ExploreThenCommit(n_arms=K, m=m), None, bern),
+            lambda: river_loop(
+                river_bandit.EpsilonGreedy(epsilon=0.0, burn_in=m, seed=SEED), bern_lists
+            ),
+            f"EpsilonGreedy(0, burn_in={m})",
+        ),
+        "ucb": Case(
+            f"UCB K={K}",
+            lambda: ucb_lean(bern),
+            lambda: sdm_loop(UCB(n_arms=K), None, bern),
+            lambda: river_loop(river_bandit.UCB(delta=math.sqrt(2.0), seed=SEED), bern_lists),
+            "UCB",
+        ),
+        "epsilon_greedy": Case(
+            f"eps-greedy K={K} eps={EPSILON}",
+            lambda: epsilon_greedy_lean(bern),
+            lambda: sdm_loop(EpsilonGreedy(n_arms=K, epsilon=EPSILON), None, bern),
+            lambda: river_loop(
+                river_bandit.EpsilonGreedy(epsilon=EPSILON, burn_in=1, seed=SEED), bern_lists
+            ),
+            "EpsilonGreedy",
+        ),
+        "thompson": Case(
+            f"Thompson K={K} draws={N_DRAWS}",
+            lambda: thompson_lean(bern),
+            lambda: sdm_loop(ThompsonSampling(n_arms=K, n_draws=N_DRAWS), None, bern),
+            lambda: river_loop(
+                river_bandit.ThompsonSampling(reward_obj=river_proba.Beta(), seed=SEED),
+                bern_lists,
+            ),
+            "ThompsonSampling",
+        ),
+        "linucb": Case(
+            f"LinUCB K={K} d={D}",
+            lambda: linucb_lean(data.contexts, linear),
+            lambda: sdm_loop(LinUCB(n_arms=K, context_dim=D), data.contexts, linear),
+            lambda: river_contextual_loop(
+                river_bandit.LinUCBDisjoint(seed=SEED), data.context_dicts, linear_lists
+            ),
+            "LinUCBDisjoint",
+        ),
+    }
+
+
+def best_times(runs: dict[str, Callable[[], Arms]], repeats: int) -> dict[str, float]:
+    """The fastest of ``repeats`` runs of each, in seconds, the runs interleaved."""
+    best = dict.fromkeys(runs, math.inf)
+    for _ in range(repeats):
+        for name, run in runs.items():
+            elapsed = timeit.repeat(run, timer=time.process_time, number=1, repeat=1)
+            best[name] = min(best[name], *elapsed)
+    return best
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rounds", type=int, default=20_000)
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=5000)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--cases", default="etc,ucb,epsilon_greedy,thompson,linucb")
+    parser.add_argument("--no-river", action="store_true", help="time sdm and the lean loop only")
     args = parser.parse_args()
-    rng = np.random.default_rng(0)
-    contexts = rng.normal(size=(args.rounds, D)) / math.sqrt(D)
-    rewards = rng.random((args.rounds, K))
-    bernoulli = (rng.random((args.rounds, K)) < np.linspace(0.2, 0.6, K)).astype(float)
-
-    print(f"{'case':<22}{'reference µs/round':>20}{'sdm µs/round':>16}{'ratio':>8}")
-    cases = {
-        f"LinUCB K={K} d={D}": (
-            lambda: linucb_reference(contexts, rewards),
-            lambda: linucb_library(contexts, rewards),
-        ),
-        f"UCB K={K}": (lambda: ucb_reference(bernoulli), lambda: ucb_library(bernoulli)),
-    }
-    for name, (reference, library) in cases.items():
-        # Ties are broken at random by the library and by the first index in the reference, so
-        # only the amount of work, not the exact path, is compared.
-        ref = best_time(reference, args.repeats) / args.rounds * 1e6
-        lib = best_time(library, args.repeats) / args.rounds * 1e6
-        print(f"{name:<22}{ref:>20.1f}{lib:>16.1f}{lib / ref:>8.2f}")
+    data = Data.make(args.rounds)
+    every = cases(data)
+    print(
+        f"{'case':<28}{'lean µs':>9}{'sdm µs':>9}{'sdm/lean':>10}{'same arms':>11}"
+        f"{'River µs':>10}{'River/sdm':>11}  River's"
+    )
+    for key in args.cases.split(","):
+        case = every[key]
+        same = case.sdm() == case.lean()
+        runs = {"lean": case.lean, "sdm": case.sdm}
+        if not args.no_river:
+            runs["river"] = case.river
+        per_round = {
+            name: t / args.rounds * 1e6 for name, t in best_times(runs, args.repeats).items()
+        }
+        lean, sdm = per_round["lean"], per_round["sdm"]
+        river = per_round.get("river", math.nan)
+        print(
+            f"{case.name:<28}{lean:>9.1f}{sdm:>9.1f}{sdm / lean:>10.2f}"
+            f"{'yes' if same else 'NO':>11}"
+            f"{river:>10.1f}{river / sdm:>11.1f}  {case.river_name}"
+        )
 
 
 if __name__ == "__main__":
