@@ -22,14 +22,23 @@ Deterministic rules (UCB, LinUCB, ETC, greedy) put probability 1 on their argmax
 between tied actions. ``exploration`` mixes any policy with the uniform choice over eligible
 actions: ``p = (1 - exploration) * p_policy + exploration / |eligible|``, so propensities are
 never zero when ``exploration > 0`` and logs stay usable for offline evaluation.
+
+A decision is drawn from a :class:`Distribution`: the probabilities with their running sums as
+Python floats, so a draw is one bisection. Where a policy's distribution takes few values, such
+as a deterministic rule's, which depends only on its best arms, the eligible arms and the
+exploration rate (:meth:`DiscretePolicy.argmax_distribution`), it is built once and shared
+(read-only) between decisions: ``benchmarks/bandits.py`` holds the decision path to lean loops.
 """
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
+import itertools
 import math
 import types
 import typing
+from collections.abc import Hashable
 from dataclasses import dataclass
 from statistics import NormalDist
 from typing import Any, ClassVar, Literal, Protocol
@@ -65,6 +74,52 @@ class Decision:
     probabilities: FloatArray
 
 
+class Distribution:
+    """The probability of each arm, ready to draw from as :func:`sample_index` draws.
+
+    ``probabilities`` is the array every :class:`Decision` drawn from it carries; the running
+    sums and the arm of probability 1 (if any) are computed at the first draw and kept, as are
+    the decisions themselves (frozen, so one per arm can be handed out again).
+    """
+
+    __slots__ = ("cdf", "decisions", "probabilities", "sure", "values")
+
+    def __init__(self, probabilities: FloatArray) -> None:
+        self.probabilities = probabilities
+        self.values: list[float] = []
+        self.cdf: list[float] = []
+        self.sure = -1
+        self.decisions: list[Decision | None] = []
+
+    def draw(self, rng: UniformSource) -> Decision:
+        """A decision drawn with one ``rng.random()`` through the inverse CDF (no draw when one
+        arm has probability 1)."""
+        if not self.decisions:
+            self.values = values = self.probabilities.tolist()
+            top = max(values)  # the first maximum, as argmax (probabilities hold no NaN)
+            if top == 1.0:
+                self.sure = values.index(top)
+            else:
+                self.cdf = list(itertools.accumulate(values))  # np.cumsum's order: same sums
+            self.decisions = [None] * len(values)
+        arm = self.sure
+        if arm < 0:
+            cdf = self.cdf
+            arm = bisect.bisect_right(cdf, rng.random() * cdf[-1])  # searchsorted, side="right"
+            if arm >= len(cdf):  # rounding put u*total at the very top: the last possible arm
+                arm = max(k for k, p in enumerate(self.values) if p > 0)
+        decision = self.decisions[arm]
+        if decision is None:
+            decision = Decision(arm, self.values[arm], self.probabilities)
+            self.decisions[arm] = decision
+        return decision
+
+
+#: The most shared distributions one policy keeps (:meth:`DiscretePolicy.share`); past it they
+#: are forgotten and rebuilt as they come back.
+MAX_SHARED_DISTRIBUTIONS = 1024
+
+
 @dataclass(frozen=True, slots=True)
 class Transition:
     """One step of experience: in ``obs`` the learner took ``action``, got ``reward`` and saw
@@ -86,7 +141,9 @@ class DiscretePolicy:
 
     A policy is a dataclass: its constructor arguments are the hyperparameters, its other fields
     are the learned state (plain NumPy arrays). Subclasses implement ``policy_probabilities``
-    (before exploration mixing) and ``learn``.
+    (before exploration mixing) and ``learn``; a policy with a quicker way to its whole
+    distribution overrides :meth:`distribution` instead, which :meth:`probabilities` and
+    :meth:`select` read.
     """
 
     algorithm: ClassVar[str]
@@ -110,16 +167,26 @@ class DiscretePolicy:
             raise ValueError(f"n_arms must be at least 1, got {self.n_arms}")
         if not 0.0 <= self.exploration <= 1.0:
             raise ValueError(f"exploration must be in [0, 1], got {self.exploration}")
+        # Distributions that depend on no learned state, by key (share); not state.
+        self.shared_distributions: dict[Hashable, Distribution] = {}
 
     # -- the uniform API -------------------------------------------------------------------
 
     def probabilities(
         self, context: ArrayLike | None = None, eligible: ArrayLike | None = None
     ) -> FloatArray:
-        """Probability of each arm for ``context``; zero for arms that are not ``eligible``."""
+        """Probability of each arm for ``context``; zero for arms that are not ``eligible``.
+        The array may be shared between calls, and is then read-only."""
+        return self.distribution(context, eligible).probabilities
+
+    def distribution(
+        self, context: ArrayLike | None = None, eligible: ArrayLike | None = None
+    ) -> Distribution:
+        """:meth:`probabilities` ready to draw from: ``policy_probabilities`` mixed with
+        ``exploration``."""
         mask = None if eligible is None else eligible_mask(eligible, self.n_arms)
         p = self.policy_probabilities(self.check_context(context), mask)
-        return self.mix_exploration(p, mask)
+        return Distribution(self.mix_exploration(p, mask))
 
     def select(
         self,
@@ -128,9 +195,7 @@ class DiscretePolicy:
         eligible: ArrayLike | None = None,
     ) -> Decision:
         """Draw an arm from :meth:`probabilities` with ``rng``."""
-        p = self.probabilities(context, eligible)
-        arm = sample_index(p, rng)
-        return Decision(arm=arm, propensity=float(p[arm]), probabilities=p)
+        return self.distribution(context, eligible).draw(rng)
 
     def batch_probabilities(self, contexts: ArrayLike | None, eligible: ArrayLike) -> FloatArray:
         """The rows ``probabilities(contexts[i], eligible[i])`` for ``n`` events, shape ``(n, K)``.
@@ -236,6 +301,34 @@ class DiscretePolicy:
         """Recompute the ``derived_fields`` from the serialized state."""
 
     # -- shared helpers for subclasses ---------------------------------------------------------
+
+    def eligibility(self, eligible: ArrayLike | None) -> tuple[list[bool] | None, bytes | None]:
+        """The checked mask of ``eligible`` as Python bools (``None``: every arm) and its bytes,
+        a key of the distributions it gives."""
+        if eligible is None:
+            return None, None
+        mask = eligible_mask(eligible, self.n_arms)
+        return mask.tolist(), mask.tobytes()
+
+    def argmax_distribution(
+        self, best: int | tuple[int, ...], mask: list[bool] | None, mask_key: bytes | None
+    ) -> Distribution:
+        """:func:`argmax_probabilities` given its best arms (:func:`best_arms`) mixed with
+        ``exploration`` over the ``mask``'s arms, shared: it depends on nothing else."""
+        key = (best, mask_key, self.exploration)
+        distribution = self.shared_distributions.get(key)
+        if distribution is None:
+            p = argmax_vector(best, self.n_arms)
+            distribution = self.share(key, self.mix_exploration(p, as_mask(mask)))
+        return distribution
+
+    def share(self, key: Hashable, p: FloatArray) -> Distribution:
+        """``p`` made read-only and kept under ``key``, to be handed out again."""
+        if len(self.shared_distributions) >= MAX_SHARED_DISTRIBUTIONS:
+            self.shared_distributions.clear()
+        p.flags.writeable = False
+        distribution = self.shared_distributions[key] = Distribution(p)
+        return distribution
 
     def mix_exploration(self, p: FloatArray, mask: BoolArray | None) -> FloatArray:
         """``(1 - exploration) p + exploration * uniform(eligible)``, for one row ``(K,)`` or a
@@ -347,6 +440,44 @@ def uniform(mask: BoolArray | None, n_arms: int) -> FloatArray | float:
     if mask.ndim == 1:
         return mask / np.count_nonzero(mask)
     return mask / np.count_nonzero(mask, axis=1, keepdims=True)
+
+
+def as_mask(mask: list[bool] | None) -> BoolArray | None:
+    """A mask of :meth:`DiscretePolicy.eligibility` as an array again."""
+    return None if mask is None else np.array(mask, dtype=bool)
+
+
+def masked(scores: list[float], mask: list[bool] | None) -> list[float]:
+    """``scores`` with ``-inf`` for the arms not in ``mask``, as :func:`argmax_probabilities`
+    masks them."""
+    if mask is None:
+        return scores
+    return [score if eligible else -math.inf for score, eligible in zip(scores, mask, strict=True)]
+
+
+def best_arms(scores: list[float]) -> int | tuple[int, ...]:
+    """The arm of the highest score, or the arms exactly tied for it: where
+    :func:`argmax_probabilities` puts its mass, found on Python floats (quicker than NumPy for a
+    few arms). A NaN score is the highest, the first one alone, as ``argmax`` has it."""
+    top = max(scores)
+    total = sum(scores)
+    if total != total:  # a NaN, or infinities of both signs
+        nan = [k for k, score in enumerate(scores) if score != score]
+        if nan:
+            return nan[0]
+    if scores.count(top) == 1:
+        return scores.index(top)
+    return tuple([k for k, score in enumerate(scores) if score == top])
+
+
+def argmax_vector(best: int | tuple[int, ...], n_arms: int) -> FloatArray:
+    """:func:`argmax_probabilities` given its best arms (:func:`best_arms`)."""
+    p = np.zeros(n_arms)
+    if isinstance(best, int):
+        p[best] = 1.0
+    else:
+        p[list(best)] = 1.0 / len(best)  # the floats of best / ties
+    return p
 
 
 def argmax_probabilities(scores: FloatArray, mask: BoolArray | None) -> FloatArray:

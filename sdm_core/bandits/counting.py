@@ -34,6 +34,13 @@ class CountingPolicy(BanditPolicy):
         """Empirical mean reward of each arm (0 for arms never rewarded)."""
         return self.reward_sum / np.maximum(self.n, 1.0)
 
+    def means(self) -> list[float]:
+        """:attr:`mu_hat` as Python floats (the same numbers: ``s / max(n, 1)``)."""
+        return [
+            s / n if n >= 1.0 else s
+            for n, s in zip(self.n.tolist(), self.reward_sum.tolist(), strict=True)
+        ]
+
     def greedy_actions(self, observations: ArrayLike | None, n: int) -> IntArray:
         return np.full(n, int(self.mu_hat.argmax()), dtype=np.int64)
 

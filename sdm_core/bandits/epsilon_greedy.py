@@ -7,12 +7,13 @@ applies, so no arm is judged on no evidence.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
-import numpy as np
+from numpy.typing import ArrayLike
 
 from sdm_core.bandits.counting import CountingPolicy
-from sdm_core.learner import BoolArray, FloatArray, argmax_probabilities, uniform
+from sdm_core.learner import Distribution, argmax_vector, as_mask, best_arms, masked, uniform
 
 
 @dataclass(kw_only=True)
@@ -40,9 +41,22 @@ class EpsilonGreedy(CountingPolicy):
         if not 0.0 <= self.epsilon <= 1.0:
             raise ValueError(f"epsilon must be in [0, 1], got {self.epsilon}")
 
-    def policy_probabilities(
-        self, context: FloatArray | None, mask: BoolArray | None
-    ) -> FloatArray:
-        scores = np.where(self.n > 0, self.mu_hat, np.inf)
-        greedy = argmax_probabilities(scores, mask)
-        return (1.0 - self.epsilon) * greedy + self.epsilon * uniform(mask, self.n_arms)
+    def distribution(
+        self, context: ArrayLike | None = None, eligible: ArrayLike | None = None
+    ) -> Distribution:
+        """``1 - epsilon`` on the greedy arm (unplayed arms first, ties split evenly) and
+        ``epsilon`` spread over the eligible arms, mixed with exploration: shared, as it depends
+        only on the greedy arms and the eligible ones."""
+        mask, mask_key = self.eligibility(eligible)
+        scores = [
+            mu if n > 0 else math.inf for n, mu in zip(self.n.tolist(), self.means(), strict=True)
+        ]
+        best = best_arms(masked(scores, mask))
+        key = (best, mask_key, self.exploration, self.epsilon)
+        distribution = self.shared_distributions.get(key)
+        if distribution is None:
+            eligible_arms = as_mask(mask)
+            greedy = argmax_vector(best, self.n_arms)
+            p = (1.0 - self.epsilon) * greedy + self.epsilon * uniform(eligible_arms, self.n_arms)
+            distribution = self.share(key, self.mix_exploration(p, eligible_arms))
+        return distribution

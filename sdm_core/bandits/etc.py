@@ -15,8 +15,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from numpy.typing import ArrayLike
+
 from sdm_core.bandits.counting import CountingPolicy
-from sdm_core.learner import BoolArray, FloatArray, argmax_probabilities
+from sdm_core.learner import Distribution, best_arms, masked
 
 
 def default_m(horizon: int, n_arms: int) -> int:
@@ -57,13 +59,16 @@ class ExploreThenCommit(CountingPolicy):
         if self.m < 1:
             raise ValueError(f"m must be at least 1, got {self.m}")
 
-    def policy_probabilities(
-        self, context: FloatArray | None, mask: BoolArray | None
-    ) -> FloatArray:
+    def distribution(
+        self, context: ArrayLike | None = None, eligible: ArrayLike | None = None
+    ) -> Distribution:
+        """The eligible arm with the fewest pulls while one has fewer than ``m``, then the best
+        empirical mean (ties split evenly), mixed with exploration."""
         assert self.m is not None
-        exploring = self.n < self.m
-        if mask is not None:
-            exploring &= mask
-        if exploring.any():  # line 2-3: t <= mK, play the arm with fewest pulls
-            return argmax_probabilities(-self.n, exploring)
-        return argmax_probabilities(self.mu_hat, mask)  # line 5: commit
+        mask, mask_key = self.eligibility(eligible)
+        fewest_first = masked([-n for n in self.n.tolist()], mask)
+        if max(fewest_first) > -self.m:  # lines 2-3: t <= mK, play the arm with fewest pulls
+            best = best_arms(fewest_first)
+        else:
+            best = best_arms(masked(self.means(), mask))  # line 5: commit
+        return self.argmax_distribution(best, mask, mask_key)

@@ -17,8 +17,11 @@ user (notes §2.2.1), so what is learned about one action's features carries ove
 action that has them, including actions never played (the Personalizer surface of the service
 uses this, with actions that change from request to request).
 
-All arms are scored in one NumPy expression, and ``A_k^-1`` and ``theta_k`` are kept current
-by the Sherman-Morrison identity, so no step inverts a matrix.
+All arms are scored at once, and ``A_k^-1`` and ``theta_k`` are kept current by the
+Sherman-Morrison identity, so no step inverts a matrix. They are kept in one array,
+``theta_A_inv`` (row 0 of model ``k`` is ``theta_k``, rows 1 to d are ``A_k^-1``), so that one
+matrix product gives every arm's mean and ``A_k^-1 x`` for a shared context; the few numbers per
+arm that follow are Python floats (quicker than NumPy calls for a few arms).
 Offline evaluation scores a whole chunk of logged contexts, ``(n, d)`` or ``(n, K, d)``, in one
 pass (:meth:`LinUCB.batch_probabilities`).
 ``A`` and ``b`` are the serialized state (additive, so several processes can add to them);
@@ -36,12 +39,14 @@ from numpy.typing import ArrayLike
 from sdm_core.bandits.base import BanditPolicy
 from sdm_core.learner import (
     BoolArray,
+    Distribution,
     FloatArray,
     IntArray,
-    argmax_probabilities,
     as_finite_vector,
     batch_argmax_probabilities,
+    best_arms,
     eligible_masks,
+    masked,
 )
 
 
@@ -76,7 +81,7 @@ class LinUCB(BanditPolicy):
     observes = "context"
     update_rule = "linucb"
     update_parameters = ("shared_model",)
-    derived_fields = ("A_inv", "theta")
+    derived_fields = ("theta_A_inv",)
 
     context_dim: int
     lam: float = 1.0
@@ -85,8 +90,8 @@ class LinUCB(BanditPolicy):
     shared_model: bool = False
     A: FloatArray = field(init=False)
     b: FloatArray = field(init=False)
-    A_inv: FloatArray = field(init=False, repr=False)
-    theta: FloatArray = field(init=False, repr=False)
+    #: ``(models, d + 1, d)``: ``theta_k`` in row 0 of model ``k``, ``A_k^-1`` below it.
+    theta_A_inv: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -106,9 +111,30 @@ class LinUCB(BanditPolicy):
         self.b = np.zeros((models, self.context_dim))  # line 6
         self.refresh_derived()
 
+    @property
+    def A_inv(self) -> FloatArray:
+        """``A_k^-1`` of each model, ``(models, d, d)`` (a view of :attr:`theta_A_inv`)."""
+        return self.theta_A_inv[:, 1:]
+
+    @property
+    def theta(self) -> FloatArray:
+        """The ridge estimate ``theta_k`` of each model, ``(models, d)`` (a view)."""
+        return self.theta_A_inv[:, 0]
+
     def refresh_derived(self) -> None:
-        self.A_inv = np.linalg.inv(self.A).astype(np.float64)
-        self.theta = np.einsum("kij,kj->ki", self.A_inv, self.b)  # line 8
+        A_inv = np.linalg.inv(self.A).astype(np.float64)
+        self.theta_A_inv = np.empty((len(A_inv), self.context_dim + 1, self.context_dim))
+        self.theta_A_inv[:, 0] = np.einsum("kij,kj->ki", A_inv, self.b)  # line 8
+        self.theta_A_inv[:, 1:] = A_inv
+
+    def context_array(self, context: ArrayLike | None) -> FloatArray:
+        """:meth:`check_context`, quick for a finite shared context ``(d,)``: ``x . x`` is finite
+        for finite ``x`` (unless it overflows, and then the full check decides)."""
+        if context is not None:
+            x = np.asarray(context, dtype=np.float64)
+            if x.shape == (self.context_dim,) and math.isfinite(x @ x):
+                return x
+        return self.check_context(context)
 
     def check_context(self, context: ArrayLike | None) -> FloatArray:
         if context is None:
@@ -144,21 +170,27 @@ class LinUCB(BanditPolicy):
 
     def upper_bounds(self, x: FloatArray) -> FloatArray:
         """``theta_k^T x_{t,k} + alpha sqrt(x_{t,k}^T A_k^-1 x_{t,k})`` for every arm at once."""
+        return np.array(self.bounds(x))
+
+    def bounds(self, x: FloatArray) -> list[float]:
+        """:meth:`upper_bounds` as Python floats."""
         if self.shared_model:  # row k is x_{t,k}, one model for all
             if x.ndim == 1:
                 raise ValueError("a shared model needs one context row per arm")
-            A_inv_x = x @ self.A_inv[0]
             mean = x @ self.theta[0]
-        elif x.ndim == 1:  # one context shared by all arms
-            A_inv_x = self.A_inv @ x
-            mean = self.theta @ x
+            width2 = (x @ self.A_inv[0] * x).sum(axis=1)
+        elif x.ndim == 1:  # one context shared by all arms: one product, then x^T (A_k^-1 x)
+            scored = self.theta_A_inv @ x
+            mean, width2 = scored[:, 0], scored[:, 1:] @ x
         else:  # row k is x_{t,k}
-            A_inv_x = np.einsum("kij,kj->ki", self.A_inv, x)
             mean = np.einsum("ki,ki->k", self.theta, x)
-        width = np.sqrt(np.maximum((A_inv_x * x).sum(axis=1), 0.0))
-        assert self.alpha is not None
-        bounds: FloatArray = mean + self.alpha * width
-        return bounds
+            width2 = (np.einsum("kij,kj->ki", self.A_inv, x) * x).sum(axis=1)
+        alpha = self.alpha
+        assert alpha is not None
+        return [  # a rounding below zero is a zero width
+            m + alpha * math.sqrt(w if w > 0.0 else 0.0)
+            for m, w in zip(mean.tolist(), width2.tolist(), strict=True)
+        ]
 
     def scores(self, obs: ArrayLike | None) -> FloatArray:
         return self.upper_bounds(self.check_context(obs))
@@ -190,11 +222,14 @@ class LinUCB(BanditPolicy):
             bounds[:, k] = x @ self.theta[m] + self.alpha * width
         return bounds
 
-    def policy_probabilities(
-        self, context: FloatArray | None, mask: BoolArray | None
-    ) -> FloatArray:
-        assert context is not None
-        return argmax_probabilities(self.upper_bounds(context), mask)  # line 11
+    def distribution(
+        self, context: ArrayLike | None = None, eligible: ArrayLike | None = None
+    ) -> Distribution:
+        """Line 11: the arm of the highest upper bound (ties split evenly), mixed with
+        exploration."""
+        mask, mask_key = self.eligibility(eligible)
+        bounds = self.bounds(self.context_array(context))
+        return self.argmax_distribution(best_arms(masked(bounds, mask)), mask, mask_key)
 
     def batch_probabilities(self, contexts: ArrayLike | None, eligible: ArrayLike) -> FloatArray:
         """Line 11 for ``n`` events at once, ties split evenly, mixed with ``exploration``."""
@@ -207,13 +242,16 @@ class LinUCB(BanditPolicy):
     def update(self, context: ArrayLike | None, arm: int, reward: float) -> None:
         """Lines 12-13 for the played arm; ``context`` as given to select, or just ``x_{t,arm}``."""
         self.check_arm_reward(arm, reward)
-        x = self.check_context(context)
+        x = self.context_array(context)
         if x.ndim == 2:
             x = x[arm]
         m = self.model_of(arm)
-        A, b, A_inv = self.A[m], self.b[m], self.A_inv[m]  # views of the played arm's model
+        A, b, model = self.A[m], self.b[m], self.theta_A_inv[m]  # views of the arm's model
+        A_inv = model[1:]
         A += x[:, None] * x  # line 12
         b += reward * x  # line 13
         A_inv_x = A_inv @ x  # Sherman-Morrison: (A + x x^T)^-1 from A^-1, no inversion
-        A_inv -= (A_inv_x[:, None] * A_inv_x) / (1.0 + x @ A_inv_x)
-        self.theta[m] = A_inv @ b
+        step = A_inv_x[:, None] * A_inv_x
+        step /= 1.0 + x @ A_inv_x
+        A_inv -= step
+        np.matmul(A_inv, b, out=model[0])  # theta = A^-1 b

@@ -15,9 +15,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from sdm_core.bandits.counting import CountingPolicy
-from sdm_core.learner import BoolArray, FloatArray, argmax_probabilities
+from sdm_core.learner import Distribution, FloatArray, best_arms, masked
 
 
 @dataclass(kw_only=True)
@@ -52,16 +53,28 @@ class UCB(CountingPolicy):
 
     def upper_bounds(self) -> FloatArray:
         """``mu_hat_k + sigma sqrt(2 log(1/delta) / T_k(t))``, infinite for unplayed arms."""
-        n = self.n
-        t = n.sum() + 1.0  # the round being decided
-        log_inv_delta = 2.0 * math.log(t) if self.delta is None else -math.log(self.delta)
-        if not n.all():  # unplayed arms have an infinite bound
-            played = np.maximum(n, 1.0)
-            bonus = self.reward_scale * np.sqrt(2.0 * log_inv_delta / played)
-            return np.where(n > 0, self.reward_sum / played + bonus, np.inf)
-        return self.reward_sum / n + np.sqrt((2.0 * self.reward_scale**2 * log_inv_delta) / n)
+        return np.array(self.bounds())
 
-    def policy_probabilities(
-        self, context: FloatArray | None, mask: BoolArray | None
-    ) -> FloatArray:
-        return argmax_probabilities(self.upper_bounds(), mask)
+    def bounds(self) -> list[float]:
+        """:meth:`upper_bounds` as Python floats, computed on them (quicker for a few arms)."""
+        n, s = self.n.tolist(), self.reward_sum.tolist()
+        t = sum(n) + 1.0  # the round being decided (whole counts: the sum is exact)
+        log_inv_delta = 2.0 * math.log(t) if self.delta is None else -math.log(self.delta)
+        if 0.0 in n:  # unplayed arms have an infinite bound
+            width = 2.0 * log_inv_delta
+            scale = self.reward_scale
+            return [
+                s_k / max(n_k, 1.0) + scale * math.sqrt(width / max(n_k, 1.0))
+                if n_k > 0
+                else math.inf
+                for n_k, s_k in zip(n, s, strict=True)
+            ]
+        width = 2.0 * self.reward_scale**2 * log_inv_delta
+        return [s_k / n_k + math.sqrt(width / n_k) for n_k, s_k in zip(n, s, strict=True)]
+
+    def distribution(
+        self, context: ArrayLike | None = None, eligible: ArrayLike | None = None
+    ) -> Distribution:
+        """The arm of the highest upper bound (ties split evenly), mixed with exploration."""
+        mask, mask_key = self.eligibility(eligible)
+        return self.argmax_distribution(best_arms(masked(self.bounds(), mask)), mask, mask_key)

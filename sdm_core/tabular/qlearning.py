@@ -36,6 +36,7 @@ from numpy.typing import ArrayLike
 
 from sdm_core.learner import (
     DiscretePolicy,
+    Distribution,
     FloatArray,
     IntArray,
     Transition,
@@ -99,13 +100,13 @@ class QLearning(DiscretePolicy):
         self.Q = np.full((self.n_states, self.n_arms), float(self.initial_q))
         self.visits = np.zeros((self.n_states, self.n_arms))
 
-    def probabilities(
+    def distribution(
         self, context: ArrayLike | None = None, eligible: ArrayLike | None = None
-    ) -> FloatArray:
+    ) -> Distribution:
         """The epsilon-greedy ``pi_b(. | s)`` for the state id ``context``."""
         mask = None if eligible is None else eligible_mask(eligible, self.n_arms)
         greedy = argmax_probabilities(self.Q[self.state_index(context)], mask)
-        return self.mix_exploration(greedy, mask)
+        return Distribution(self.mix_exploration(greedy, mask))
 
     def batch_probabilities(self, contexts: ArrayLike | None, eligible: ArrayLike) -> FloatArray:
         """:meth:`probabilities` of ``n`` steps at once; ``contexts``: their state ids ``(n,)``."""
