@@ -33,6 +33,8 @@ interleaved so that load on the shared machine hits them alike; only the ratios 
 from __future__ import annotations
 
 import argparse
+import bisect
+import itertools
 import math
 import time
 import timeit
@@ -197,6 +199,80 @@ def linucb_lean(contexts: np.ndarray, rewards: np.ndarray) -> Arms:
     return arms
 
 
+# -- lean loops on Python floats: for a few arms, leaner than NumPy's calls ----------------------
+
+
+def draw_tied(best: list[int], rng: np.random.Generator) -> int:
+    """The arm of ``best``, or one of the tied arms with one uniform, as sdm draws them."""
+    return best[0] if len(best) == 1 else best[int(rng.random() * len(best))]
+
+
+def etc_python(rewards: list[list[float]], m: int) -> Arms:
+    """:func:`etc_lean` on lists of floats."""
+    rng = np.random.default_rng(SEED)
+    n, s = [0.0] * K, [0.0] * K
+    explore = m * K
+    arms = []
+    for t, r in enumerate(rewards):
+        if t < explore:
+            fewest = min(n)
+            best = [k for k in range(K) if n[k] == fewest]
+        else:
+            mu = [s_k / n_k for s_k, n_k in zip(s, n, strict=True)]
+            top = max(mu)
+            best = [k for k in range(K) if mu[k] == top]
+        k = draw_tied(best, rng)
+        n[k] += 1.0
+        s[k] += r[k]
+        arms.append(k)
+    return arms
+
+
+def ucb_python(rewards: list[list[float]]) -> Arms:
+    """:func:`ucb_lean` on lists of floats."""
+    rng = np.random.default_rng(SEED)
+    n, s = [0.0] * K, [0.0] * K
+    arms = []
+    for t, r in enumerate(rewards, start=1):
+        if t <= K:
+            best = [k for k in range(K) if n[k] == 0.0]
+        else:
+            c = 4.0 * math.log(t)
+            bounds = [s_k / n_k + math.sqrt(c / n_k) for s_k, n_k in zip(s, n, strict=True)]
+            top = max(bounds)
+            best = [k for k in range(K) if bounds[k] == top]
+        k = draw_tied(best, rng)
+        n[k] += 1.0
+        s[k] += r[k]
+        arms.append(k)
+    return arms
+
+
+def epsilon_greedy_python(rewards: list[list[float]]) -> Arms:
+    """:func:`epsilon_greedy_lean` on lists of floats: the distribution's running sums and one
+    uniform through them (bisect)."""
+    rng = np.random.default_rng(SEED)
+    n, s = [0.0] * K, [0.0] * K
+    spread = EPSILON * (1.0 / K)
+    arms = []
+    for r in rewards:
+        if 0.0 in n:
+            best = [k for k in range(K) if n[k] == 0.0]
+        else:
+            mu = [s_k / n_k for s_k, n_k in zip(s, n, strict=True)]
+            top = max(mu)
+            best = [k for k in range(K) if mu[k] == top]
+        p = [spread] * K
+        for k in best:
+            p[k] = (1.0 - EPSILON) * (1.0 / len(best)) + spread
+        cdf = list(itertools.accumulate(p))
+        k = bisect.bisect_right(cdf, rng.random() * cdf[-1])
+        n[k] += 1.0
+        s[k] += r[k]
+        arms.append(k)
+    return arms
+
+
 # -- sdm ---------------------------------------------------------------------------------------
 
 
@@ -249,6 +325,7 @@ class Case:
     sdm: Callable[[], Arms]
     river: Callable[[], Arms]
     river_name: str
+    python: Callable[[], Arms] | None = None  # the lean loop on Python floats, where it is leaner
 
 
 def cases(data: Data) -> dict[str, Case]:
@@ -265,6 +342,7 @@ def cases(data: Data) -> dict[str, Case]:
                 river_bandit.EpsilonGreedy(epsilon=0.0, burn_in=m, seed=SEED), bern_lists
             ),
             f"EpsilonGreedy(0, burn_in={m})",
+            lambda: etc_python(bern_lists, m),
         ),
         "ucb": Case(
             f"UCB K={K}",
@@ -272,6 +350,7 @@ def cases(data: Data) -> dict[str, Case]:
             lambda: sdm_loop(UCB(n_arms=K), None, bern),
             lambda: river_loop(river_bandit.UCB(delta=math.sqrt(2.0), seed=SEED), bern_lists),
             "UCB",
+            lambda: ucb_python(bern_lists),
         ),
         "epsilon_greedy": Case(
             f"eps-greedy K={K} eps={EPSILON}",
@@ -281,6 +360,7 @@ def cases(data: Data) -> dict[str, Case]:
                 river_bandit.EpsilonGreedy(epsilon=EPSILON, burn_in=1, seed=SEED), bern_lists
             ),
             "EpsilonGreedy",
+            lambda: epsilon_greedy_python(bern_lists),
         ),
         "thompson": Case(
             f"Thompson K={K} draws={N_DRAWS}",
@@ -324,24 +404,28 @@ def main() -> None:
     data = Data.make(args.rounds)
     every = cases(data)
     print(
-        f"{'case':<28}{'lean µs':>9}{'sdm µs':>9}{'sdm/lean':>10}{'same arms':>11}"
-        f"{'River µs':>10}{'River/sdm':>11}  River's"
+        f"{'case':<28}{'NumPy lean':>11}{'Python lean':>12}{'sdm':>7}{'sdm/leanest':>12}"
+        f"{'same arms':>11}{'River':>8}{'River/sdm':>11}  River's"
     )
     for key in args.cases.split(","):
         case = every[key]
-        same = case.sdm() == case.lean()
         runs = {"lean": case.lean, "sdm": case.sdm}
+        if case.python is not None:
+            runs["python"] = case.python
         if not args.no_river:
             runs["river"] = case.river
+        arms = case.sdm()
+        same = all(arms == runs[name]() for name in ("lean", "python") if name in runs)
         per_round = {
             name: t / args.rounds * 1e6 for name, t in best_times(runs, args.repeats).items()
         }
         lean, sdm = per_round["lean"], per_round["sdm"]
+        python = per_round.get("python", math.nan)
         river = per_round.get("river", math.nan)
+        leanest = min(lean, python) if case.python is not None else lean
         print(
-            f"{case.name:<28}{lean:>9.1f}{sdm:>9.1f}{sdm / lean:>10.2f}"
-            f"{'yes' if same else 'NO':>11}"
-            f"{river:>10.1f}{river / sdm:>11.1f}  {case.river_name}"
+            f"{case.name:<28}{lean:>11.1f}{python:>12.1f}{sdm:>7.1f}{sdm / leanest:>12.2f}"
+            f"{'yes' if same else 'NO':>11}{river:>8.1f}{river / sdm:>11.1f}  {case.river_name}"
         )
 
 

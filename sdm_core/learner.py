@@ -84,9 +84,10 @@ class Distribution:
 
     __slots__ = ("cdf", "decisions", "probabilities", "sure", "values")
 
-    def __init__(self, probabilities: FloatArray) -> None:
+    def __init__(self, probabilities: FloatArray, values: list[float] | None = None) -> None:
+        """``values``: the probabilities as Python floats, if at hand."""
         self.probabilities = probabilities
-        self.values: list[float] = []
+        self.values = values
         self.cdf: list[float] = []
         self.sure = -1
         self.decisions: list[Decision | None] = []
@@ -95,7 +96,9 @@ class Distribution:
         """A decision drawn with one ``rng.random()`` through the inverse CDF (no draw when one
         arm has probability 1)."""
         if not self.decisions:
-            self.values = values = self.probabilities.tolist()
+            if self.values is None:
+                self.values = self.probabilities.tolist()
+            values = self.values
             top = max(values)  # the first maximum, as argmax (probabilities hold no NaN)
             if top == 1.0:
                 self.sure = values.index(top)
@@ -107,10 +110,10 @@ class Distribution:
             cdf = self.cdf
             arm = bisect.bisect_right(cdf, rng.random() * cdf[-1])  # searchsorted, side="right"
             if arm >= len(cdf):  # rounding put u*total at the very top: the last possible arm
-                arm = max(k for k, p in enumerate(self.values) if p > 0)
+                arm = max(k for k, p in enumerate(self.probabilities.tolist()) if p > 0)
         decision = self.decisions[arm]
         if decision is None:
-            decision = Decision(arm, self.values[arm], self.probabilities)
+            decision = Decision(arm, float(self.probabilities[arm]), self.probabilities)
             self.decisions[arm] = decision
         return decision
 
@@ -318,16 +321,23 @@ class DiscretePolicy:
         key = (best, mask_key, self.exploration)
         distribution = self.shared_distributions.get(key)
         if distribution is None:
-            p = argmax_vector(best, self.n_arms)
-            distribution = self.share(key, self.mix_exploration(p, as_mask(mask)))
+            values = argmax_values(best, self.n_arms)
+            if self.exploration == 0.0:
+                distribution = self.share(key, np.array(values), values)
+            else:
+                p = self.mix_exploration(np.array(values), as_mask(mask))
+                distribution = self.share(key, p)
         return distribution
 
-    def share(self, key: Hashable, p: FloatArray) -> Distribution:
-        """``p`` made read-only and kept under ``key``, to be handed out again."""
+    def share(
+        self, key: Hashable, p: FloatArray, values: list[float] | None = None
+    ) -> Distribution:
+        """``p`` (``values``: as floats) made read-only and kept under ``key``, to be handed out
+        again."""
         if len(self.shared_distributions) >= MAX_SHARED_DISTRIBUTIONS:
             self.shared_distributions.clear()
         p.flags.writeable = False
-        distribution = self.shared_distributions[key] = Distribution(p)
+        distribution = self.shared_distributions[key] = Distribution(p, values)
         return distribution
 
     def mix_exploration(self, p: FloatArray, mask: BoolArray | None) -> FloatArray:
@@ -470,14 +480,16 @@ def best_arms(scores: list[float]) -> int | tuple[int, ...]:
     return tuple([k for k, score in enumerate(scores) if score == top])
 
 
-def argmax_vector(best: int | tuple[int, ...], n_arms: int) -> FloatArray:
-    """:func:`argmax_probabilities` given its best arms (:func:`best_arms`)."""
-    p = np.zeros(n_arms)
+def argmax_values(best: int | tuple[int, ...], n_arms: int) -> list[float]:
+    """:func:`argmax_probabilities` given its best arms (:func:`best_arms`), as floats."""
+    values = [0.0] * n_arms
     if isinstance(best, int):
-        p[best] = 1.0
+        values[best] = 1.0
     else:
-        p[list(best)] = 1.0 / len(best)  # the floats of best / ties
-    return p
+        share = 1.0 / len(best)  # the floats of best / ties
+        for arm in best:
+            values[arm] = share
+    return values
 
 
 def argmax_probabilities(scores: FloatArray, mask: BoolArray | None) -> FloatArray:

@@ -10,10 +10,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 from numpy.typing import ArrayLike
 
 from sdm_core.bandits.counting import CountingPolicy
-from sdm_core.learner import Distribution, argmax_vector, as_mask, best_arms, masked, uniform
+from sdm_core.learner import Distribution, argmax_values, as_mask, best_arms, masked, uniform
 
 
 @dataclass(kw_only=True)
@@ -48,15 +49,17 @@ class EpsilonGreedy(CountingPolicy):
         ``epsilon`` spread over the eligible arms, mixed with exploration: shared, as it depends
         only on the greedy arms and the eligible ones."""
         mask, mask_key = self.eligibility(eligible)
-        scores = [
-            mu if n > 0 else math.inf for n, mu in zip(self.n.tolist(), self.means(), strict=True)
+        n, s = self.n.tolist(), self.reward_sum.tolist()
+        scores = [  # mu_hat = s / max(n, 1), unplayed arms first
+            s_k / n_k if n_k >= 1.0 else s_k if n_k > 0 else math.inf
+            for n_k, s_k in zip(n, s, strict=True)
         ]
         best = best_arms(masked(scores, mask))
         key = (best, mask_key, self.exploration, self.epsilon)
         distribution = self.shared_distributions.get(key)
         if distribution is None:
             eligible_arms = as_mask(mask)
-            greedy = argmax_vector(best, self.n_arms)
+            greedy = np.array(argmax_values(best, self.n_arms))
             p = (1.0 - self.epsilon) * greedy + self.epsilon * uniform(eligible_arms, self.n_arms)
             distribution = self.share(key, self.mix_exploration(p, eligible_arms))
         return distribution

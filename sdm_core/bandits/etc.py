@@ -66,9 +66,11 @@ class ExploreThenCommit(CountingPolicy):
         empirical mean (ties split evenly), mixed with exploration."""
         assert self.m is not None
         mask, mask_key = self.eligibility(eligible)
-        fewest_first = masked([-n for n in self.n.tolist()], mask)
-        if max(fewest_first) > -self.m:  # lines 2-3: t <= mK, play the arm with fewest pulls
-            best = best_arms(fewest_first)
+        n = self.n.tolist()
+        fewest = min(n if mask is None else [n_k for n_k, ok in zip(n, mask, strict=True) if ok])
+        if fewest < self.m:  # lines 2-3: t <= mK, play the (eligible) arms with fewest pulls
+            tied = [k for k, n_k in enumerate(n) if n_k == fewest and (mask is None or mask[k])]
+            best: int | tuple[int, ...] = tied[0] if len(tied) == 1 else tuple(tied)
         else:
             best = best_arms(masked(self.means(), mask))  # line 5: commit
         return self.argmax_distribution(best, mask, mask_key)
