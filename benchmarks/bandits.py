@@ -1,6 +1,6 @@
 """Library speed: every bandit's select+update against a lean NumPy loop and River, in one run.
 
-DESIGN.md's bar: every bandit's select+update within 1.5x of a lean bare NumPy loop of the same
+docs/design.md's bar: every bandit's select+update within 1.5x of a lean bare NumPy loop of the same
 algorithm (the leanest a peer would write) and faster than River's counterpart in the same run;
 LinUCB (K=10, d=20) at least 10x faster than River's ``LinUCBDisjoint``.
 
@@ -10,7 +10,12 @@ use, and sets no error state per round, but makes the same decisions as sdm on t
 the same scores, exact ties split at random with one uniform from the same generator, drawn
 only when there is a tie (or, for epsilon-greedy and Thompson sampling, a distribution to draw
 from: one uniform through the inverse CDF, as sdm logs a propensity for it). The benchmark
-checks that: each row says whether sdm's arms equal the lean loop's, round by round.
+checks that: each row says whether sdm's arms equal the lean loops', round by round.
+
+For ten arms, a loop on Python floats and lists is leaner than NumPy's calls (each costs about a
+microsecond, on ten numbers), so the context-free bandits also have a lean loop on floats; the
+``sdm/leanest`` column divides by the faster of the two. LinUCB (matrices of 20 x 20) and
+Thompson sampling (1,000 joint posterior draws of ten arms a decision) are NumPy's work.
 
 River's counterparts: ``UCB`` (its ``delta`` set to sqrt(2) gives sdm's bonus
 ``sqrt(4 log t / n)``), ``EpsilonGreedy`` (``burn_in=1``: each arm once first, as sdm does),
@@ -28,6 +33,9 @@ Times are the best of ``--repeats`` runs of the whole loop (``timeit``), the var
 interleaved so that load on the shared machine hits them alike; only the ratios are meaningful.
 
     .venv/bin/python benchmarks/bandits.py [--rounds 5000] [--repeats 5] [--cases ucb,linucb]
+
+Columns: µs per round of the lean loop on NumPy and on Python floats, of sdm, sdm's time over the
+leanest loop's, whether all made the same decisions, River's µs and River's time over sdm's.
 """
 
 from __future__ import annotations
