@@ -110,6 +110,8 @@ class LinUCB(BanditPolicy):
         self.A = np.tile(self.lam * identity, (models, 1, 1))  # line 5
         self.b = np.zeros((models, self.context_dim))  # line 6
         self.refresh_derived()
+        # Room for an update's outer product and scaled context; not state.
+        self.scratch = (np.empty((self.context_dim, self.context_dim)), np.empty(self.context_dim))
 
     @property
     def A_inv(self) -> FloatArray:
@@ -127,14 +129,18 @@ class LinUCB(BanditPolicy):
         self.theta_A_inv[:, 0] = np.einsum("kij,kj->ki", A_inv, self.b)  # line 8
         self.theta_A_inv[:, 1:] = A_inv
 
-    def context_array(self, context: ArrayLike | None) -> FloatArray:
-        """:meth:`check_context`, quick for a finite shared context ``(d,)``: ``x . x`` is finite
-        for finite ``x`` (unless it overflows, and then the full check decides)."""
-        if context is not None:
-            x = np.asarray(context, dtype=np.float64)
-            if x.shape == (self.context_dim,) and math.isfinite(x @ x):
-                return x
-        return self.check_context(context)
+    def shared_context(self, context: ArrayLike | None) -> FloatArray | None:
+        """``context`` as an array if it is one context ``(d,)`` shared by disjoint models, not
+        yet checked for NaN and infinities: a non-finite context makes every mean
+        ``theta_k . x`` and width ``x^T A_k^-1 x`` non-finite, so the scores of a decision and
+        the Sherman-Morrison denominator of an update tell, and :meth:`check_context` then
+        decides (finite numbers whose products overflow pass; an infinite context is rejected
+        after NumPy's warning of the invalid products). ``None`` for anything else, which gets
+        the full check first."""
+        if context is None or self.shared_model:
+            return None
+        x = np.asarray(context, dtype=np.float64)
+        return x if x.shape == (self.context_dim,) else None
 
     def check_context(self, context: ArrayLike | None) -> FloatArray:
         if context is None:
@@ -228,7 +234,13 @@ class LinUCB(BanditPolicy):
         """Line 11: the arm of the highest upper bound (ties split evenly), mixed with
         exploration."""
         mask, mask_key = self.eligibility(eligible)
-        bounds = self.bounds(self.context_array(context))
+        x = self.shared_context(context)
+        if x is None:
+            bounds = self.bounds(self.check_context(context))
+        else:
+            bounds = self.bounds(x)
+            if not math.isfinite(sum(bounds)):
+                self.check_context(context)
         return self.argmax_distribution(best_arms(masked(bounds, mask)), mask, mask_key)
 
     def batch_probabilities(self, contexts: ArrayLike | None, eligible: ArrayLike) -> FloatArray:
@@ -242,16 +254,22 @@ class LinUCB(BanditPolicy):
     def update(self, context: ArrayLike | None, arm: int, reward: float) -> None:
         """Lines 12-13 for the played arm; ``context`` as given to select, or just ``x_{t,arm}``."""
         self.check_arm_reward(arm, reward)
-        x = self.context_array(context)
-        if x.ndim == 2:
-            x = x[arm]
+        x = shared = self.shared_context(context)
+        if x is None:
+            x = self.check_context(context)
+            if x.ndim == 2:
+                x = x[arm]
         m = self.model_of(arm)
         A, b, model = self.A[m], self.b[m], self.theta_A_inv[m]  # views of the arm's model
         A_inv = model[1:]
-        A += x[:, None] * x  # line 12
-        b += reward * x  # line 13
         A_inv_x = A_inv @ x  # Sherman-Morrison: (A + x x^T)^-1 from A^-1, no inversion
-        step = A_inv_x[:, None] * A_inv_x
-        step /= 1.0 + x @ A_inv_x
+        denominator = 1.0 + x @ A_inv_x
+        if shared is not None and not math.isfinite(denominator):
+            self.check_context(context)  # before anything changes
+        outer, scaled = self.scratch  # the products, written in place (no temporaries)
+        A += np.multiply(x[:, None], x, out=outer)  # line 12
+        b += np.multiply(x, reward, out=scaled)  # line 13
+        step = np.multiply(A_inv_x[:, None], A_inv_x, out=outer)
+        step /= denominator
         A_inv -= step
         np.matmul(A_inv, b, out=model[0])  # theta = A^-1 b
