@@ -193,9 +193,10 @@ def linucb_lean(contexts: np.ndarray, rewards: np.ndarray) -> Arms:
     arms = []
     for x, r in zip(contexts, rewards, strict=True):
         A_inv_x = A_inv @ x
-        # Row sums, not the product A_inv_x @ x: BLAS computes that product's last rows
-        # another way, so arms in the same state would differ in the last bit and no longer tie.
-        bounds = theta @ x + alpha * np.sqrt((A_inv_x * x).sum(axis=1))
+        # One dot product per arm, not the product A_inv_x @ x: BLAS computes that product's
+        # last rows another way, so arms in the same state would differ in the last bit and no
+        # longer tie.
+        bounds = theta @ x + alpha * np.sqrt((A_inv_x[:, None] @ x)[:, 0])
         k = int(bounds.argmax())
         best = bounds == bounds[k]
         ties = np.count_nonzero(best)

@@ -187,9 +187,9 @@ class LinUCB(BanditPolicy):
             width2 = (x @ self.A_inv[0] * x).sum(axis=1)
         elif x.ndim == 1:  # one context shared by all arms: one product, then x^T (A_k^-1 x)
             scored = self.theta_A_inv @ x
-            A_inv_x = scored[:, 1:]
-            A_inv_x *= x  # in place; then row sums, as ties need (a product would break them)
-            mean, width2 = scored[:, 0], np.add.reduce(A_inv_x, axis=1)
+            # One dot product per arm, each computed alike, so arms in one state tie exactly
+            # (one (K, d) x (d,) product computes its last rows another way).
+            mean, width2 = scored[:, 0], (scored[:, None, 1:] @ x)[:, 0]
         else:  # row k is x_{t,k}
             mean = np.einsum("ki,ki->k", self.theta, x)
             width2 = (np.einsum("kij,kj->ki", self.A_inv, x) * x).sum(axis=1)
