@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 from sdm_core.learner import FloatArray
 from sdm_core.ope.logs import (
     CHUNK_SIZE,
+    NO_SLOT,
     LogFormatError,
     LoggedEvents,
     LogSummary,
@@ -159,6 +160,8 @@ class _ArrayJoiner(_Joiner):
                 f"{self.name}: the array has {rows.shape[2]} slots, the log "
                 f"{len(chunk.slot_names)}: {list(chunk.slot_names)}"
             )
+        if (chunk.slots == NO_SLOT).any():
+            raise ValueError(f"{self.name}: an array with a slot axis needs every event's slot")
         picked: FloatArray = rows[np.arange(n), :, chunk.slots]
         return picked
 
@@ -410,6 +413,7 @@ class LogView:
         for chunk in self.chunks():
             events += len(chunk)
             if chunk.slots is not None and len(chunk):
-                for slot, count in zip(*np.unique(chunk.slots, return_counts=True), strict=True):
+                slotted = chunk.slots[chunk.slots != NO_SLOT]
+                for slot, count in zip(*np.unique(slotted, return_counts=True), strict=True):
                     by_slot[chunk.slot_names[int(slot)]] += int(count)
         return events, by_slot

@@ -265,7 +265,8 @@ class Summarizer:
             )
         if chunk.slots is not None:
             self.slot_names = max(self.slot_names, chunk.slot_names, key=len)
-            for slot, count in zip(*np.unique(chunk.slots, return_counts=True), strict=True):
+            slotted = chunk.slots[chunk.slots != NO_SLOT]
+            for slot, count in zip(*np.unique(slotted, return_counts=True), strict=True):
                 self.slot_counts[int(slot)] = self.slot_counts.get(int(slot), 0) + int(count)
         t = chunk.timestamps[np.isfinite(chunk.timestamps)]
         if t.size:
@@ -389,12 +390,16 @@ def from_records(
         yield builder.build(pending_skips)
 
 
+#: The slot index of an event that filled no slot, in a log where others did.
+NO_SLOT = -1
+
+
 def slot_of(record: Mapping[str, Any]) -> str | None:
     """The slot a record's decision filled (``slot``, or the service's ``slot_id``), if any."""
-    slot = record.get("slot", record.get("slot_id"))
-    if slot is None or isinstance(slot, Mapping):
-        return None
-    return str(slot)
+    slot = record.get("slot")
+    if slot is None or isinstance(slot, Mapping):  # the service logs a slot's features there
+        slot = record.get("slot_id")
+    return None if slot is None else str(slot)
 
 
 def _arms_of(record: Mapping[str, Any]) -> tuple[str, ...]:
@@ -416,6 +421,8 @@ class _Layout:
     where: str
     slots: dict[str, int] = field(default_factory=dict)
     first: dict[str, object] | None = None
+    #: Whether a chunk was built before any event named a slot (it has no slot column).
+    built_without_slots: bool = False
 
     def check_like_the_first(self, **layout: object) -> None:
         if self.first is None:
@@ -501,7 +508,6 @@ class _ChunkBuilder:
             probabilities=probabilities is not None,
             context=shape,
             session_id="session_id" in record,
-            slot=slot is not None,
         )
         c["event_ids"].append(str(record.get("event_id", position)))
         c["timestamps"].append(_timestamp(record.get("timestamp")))
@@ -513,8 +519,9 @@ class _ChunkBuilder:
         c["contexts"].append(context)
         for name, values in zip(layout.arm_columns, columns, strict=True):
             c[f"column:{name}"].append(values)
-        if slot is not None:
-            c["slots"].append(layout.slot_index(slot))
+        # A log may mix decisions of no slot (a Personalizer rank) with slots' (a multi-slot
+        # rank): those of no slot are -1, counted overall and in no slot's figures.
+        c["slots"].append(NO_SLOT if slot is None else layout.slot_index(slot))
         if "session_id" in record:
             c["session_ids"].append(str(record["session_id"]))
             c["steps"].append(int(record["step"]))
@@ -587,11 +594,24 @@ class _ChunkBuilder:
             steps=np.array(c["steps"], dtype=np.int64) if sessions else None,
             states=np.array(c["states"], dtype=np.int64) if sessions else None,
             next_states=np.array(c["next_states"], dtype=np.int64) if sessions else None,
-            slots=np.array(c["slots"], dtype=np.int64) if c["slots"] else None,
+            slots=self.slot_column(),
             slot_names=tuple(self.layout.slots),
             arm_columns=arm_columns,
             skipped=skipped,
         )
+
+    def slot_column(self) -> IntArray | None:
+        """Each event's slot (``NO_SLOT`` for none), or ``None`` while the log names no slot."""
+        layout = self.layout
+        if not layout.slots:
+            layout.built_without_slots |= len(self) > 0
+            return None
+        if layout.built_without_slots:
+            raise ValueError(
+                "slot is logged for some events and not others, and none of the first chunk's "
+                "events has one: put the events with a slot first, or give each a slot"
+            )
+        return np.array(self.columns["slots"], dtype=np.int64)
 
     def finite(self, rows: list[Any], name: str, shape: tuple[int, ...]) -> FloatArray:
         """``rows`` as one array of ``shape``, or a ValueError naming the first row with a

@@ -185,6 +185,36 @@ def test_a_log_with_slots_gives_overall_and_per_slot_figures(
         assert ips == pytest.approx(np.mean(3 * pi_a * np.array(kept["r"])[rows]), rel=1e-12)
 
 
+def test_decisions_of_no_slot_count_overall_and_in_no_slots_figures(tmp_path: Path) -> None:
+    """A Personalizer loop serving both rank (no slot) and multi-slot rank logs both kinds in
+    one log, the slot's name in ``slot_id`` when ``slot`` holds its features: the slotted
+    decisions come first here; those of no slot count in the overall figures only."""
+    path = tmp_path / "mixed.jsonl"
+    kept = write_log(path)
+    lines = path.read_text().splitlines()
+    mixed = []
+    for i, line in enumerate(lines):
+        record = json.loads(line)
+        slot = record.pop("slot")
+        if i < len(lines) // 2:  # the first half: multi-slot rank ("top" has features)
+            top = {"slot": {"features": [{"size": "L"}]}, "slot_id": slot}
+            record |= top if slot == "top" else {"slot": slot}
+        mixed.append(json.dumps(record))
+    path.write_text("\n".join(mixed) + "\n")
+    rewarded_ids = set(kept["ids"])
+    half = {f"e{i}" for i in range(len(lines) // 2)}
+    expected = {
+        slot: sum(
+            1 for e, s in zip(kept["ids"], kept["slots"], strict=True) if s == slot and e in half
+        )
+        for slot in SLOTS
+    }
+    document = evaluate_log(path, ["ucb"], ["ips"], bootstrap=0).to_dict()
+    assert document["log"]["slots"] == expected
+    assert document["events"] == len(rewarded_ids)  # every rewarded decision, slot or not
+    assert {slot: document["slots"][slot]["events"] for slot in SLOTS} == expected
+
+
 def test_every_report_has_the_logging_policy_and_baselines(
     logged: tuple[Path, dict[str, Any]],
 ) -> None:
