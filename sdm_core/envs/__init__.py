@@ -14,6 +14,8 @@ The sequential one (notes §3), ``"landing-mdp"``, is the Gymnasium env :class:`
 with its exact :class:`TabularModel`. Every environment is also a Gymnasium id (``sdm/...``,
 :data:`ENVS` gives each one's), usable with ``gymnasium.make`` once this package is imported; a
 bandit is then episodes of one round (:class:`~sdm_core.envs.gym_bandit.BanditGymEnv`).
+The goal-conditioned environments of notes §11 (:mod:`sdm_core.envs.goal`, bit flipping and a
+2D point reach, for hindsight experience replay) are Gymnasium ids only (:data:`GOAL_ENVS`).
 
 >>> import numpy as np
 >>> env = make_env("contextual-linear", seed=1, n_pages=3)
@@ -32,6 +34,7 @@ from typing import Any, Literal
 import gymnasium
 
 from sdm_core.envs.base import BanditEnv
+from sdm_core.envs.goal import GOAL_ENVS, BitFlipping, GoalEnv, PointReach
 from sdm_core.envs.landing_mdp import LandingPageMDP, TabularModel
 from sdm_core.envs.landing_pages import LandingPages
 from sdm_core.envs.page_features import PageFeatures, encode_page
@@ -46,12 +49,16 @@ from sdm_core.envs.visitors import (
 __all__ = [
     "BANDIT_ENVS",
     "ENVS",
+    "GOAL_ENVS",
     "SEQUENTIAL_ENVS",
     "BanditEnv",
+    "BitFlipping",
     "ContextualVisitors",
+    "GoalEnv",
     "LandingPageMDP",
     "LandingPages",
     "PageFeatures",
+    "PointReach",
     "TabularModel",
     "all_visitors",
     "context_gap",

@@ -9,11 +9,18 @@ A policy trained by :mod:`sdm_core.deep` is saved as a directory of two files, n
   linear layer ``i``, ``log_std`` for a Gaussian head, ``critic.{i}.*`` for the value network,
   and ``obs_mean`` / ``obs_var`` when observations are normalized.
 
+The ``head`` (format version 2; version 1 files are ``softmax`` or ``gaussian`` by their action
+space) says what the network's outputs are: ``softmax`` logits, ``greedy`` action values
+(``argmax_a Q(s, a)``, DQN's policy, notes §9.2.3), a ``gaussian`` mean, or a ``squashed``
+action ``tanh`` scaled to the bounds (DDPG and TD3, notes §9.2.4; SAC's mean and log-std,
+§9.2.5).
+
 :func:`load_policy` reads it without torch and returns a :class:`CategoricalMLPPolicy` for
 discrete actions (a :class:`~sdm_core.learner.DiscretePolicy`: the service and offline
-evaluation take it as they take a bandit) or a :class:`GaussianMLPPolicy` for continuous ones.
-Both answer ``act(obs, rng, deterministic)``. Readers accept every format version up to
-:data:`FORMAT_VERSION` and ignore keys they do not know, so files load across versions.
+evaluation take it as they take a bandit), a :class:`GaussianMLPPolicy` or a
+:class:`SquashedMLPPolicy` for continuous ones. All answer ``act(obs, rng, deterministic)``.
+Readers accept every format version up to :data:`FORMAT_VERSION` and ignore keys they do not
+know, so files load across versions.
 
 The forward pass ``x -> act(x W_1^T + b_1) -> ... -> x W_L^T + b_L`` runs in float32 like
 torch's, so it also acts during training rollouts on views of the torch parameters; the decision
@@ -38,6 +45,7 @@ from sdm_core.learner import (
     DiscretePolicy,
     FloatArray,
     IntArray,
+    batch_argmax_probabilities,
     batch_contexts,
     eligible_masks,
 )
@@ -47,8 +55,10 @@ from sdm_core.rl.spaces import ActionSpec, Float32Array, ObsEncoding
 ArrayFloat = TypeVar("ArrayFloat", np.float32, np.float64)
 
 FORMAT = "sdm-mlp-policy"
-#: Version of the files :func:`save_policy` writes; 1 is the first.
-FORMAT_VERSION = 1
+#: Version of the files :func:`save_policy` writes; 1 is the first, 2 adds the ``head``.
+FORMAT_VERSION = 2
+#: What a network's outputs are (see the module docstring), by action space.
+DISCRETE_HEADS, CONTINUOUS_HEADS = ("softmax", "greedy"), ("gaussian", "squashed")
 POLICY_FILE, WEIGHTS_FILE = "policy.json", "weights.npz"
 
 ACTIVATIONS: dict[str, Callable[[Any], Any]] = {
@@ -139,7 +149,10 @@ class CategoricalMLPPolicy(DiscretePolicy):
         hidden_sizes: sizes of the hidden layers.
         activation: ``"tanh"`` or ``"relu"``.
         obs_normalization: the :class:`~sdm_core.rl.normalization.ObsNormalizer` settings.
-        exploration: mixed with the uniform choice over eligible actions, as every policy.
+        head: ``"softmax"`` (the outputs are logits) or ``"greedy"`` (they are action values
+            ``Q(s, a)``; probability 1 on the argmax, split between exact ties).
+        exploration: mixed with the uniform choice over eligible actions, as every policy
+            (with a greedy head: epsilon-greedy, notes §9.2.1).
 
     The learned state is the actor's weights and the observation statistics.
     """
@@ -152,6 +165,7 @@ class CategoricalMLPPolicy(DiscretePolicy):
     obs_normalization: dict[str, Any] = field(
         default_factory=lambda: {"enabled": False, "clip": 10.0, "epsilon": 1e-8}
     )
+    head: str = "softmax"
 
     encoding: ObsEncoding = field(init=False)
     actor: MLP = field(init=False)
@@ -159,6 +173,8 @@ class CategoricalMLPPolicy(DiscretePolicy):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.head not in DISCRETE_HEADS:
+            raise ValueError(f"head must be one of {DISCRETE_HEADS}, got {self.head!r}")
         self.encoding = ObsEncoding.from_dict(self.observation)
         self.actor = MLP.zeros(
             [self.encoding.size, *self.hidden_sizes, self.n_arms], self.activation
@@ -190,6 +206,8 @@ class CategoricalMLPPolicy(DiscretePolicy):
     def _probabilities(self, x: Float32Array, masks: BoolArray | None) -> FloatArray:
         # In float64, so one row alone and the same row in a batch give the same numbers.
         logits: FloatArray = self.actor(self.normalizer(x).astype(np.float64))
+        if self.head == "greedy":
+            return batch_argmax_probabilities(logits, masks)
         if masks is not None:
             logits = np.where(masks, logits, -np.inf)
         return softmax(logits)
@@ -205,9 +223,10 @@ class CategoricalMLPPolicy(DiscretePolicy):
     ) -> IntArray:
         """Actions for network inputs ``x`` (already encoded and normalized), the training
         rollouts' hot path: ``argmax(logits + Gumbel noise)`` is a draw from the softmax in three
-        array operations (Gumbel 1954; the Gumbel-max trick)."""
+        array operations (Gumbel 1954; the Gumbel-max trick). A greedy head takes the argmax."""
         logits = self.actor(x)
-        noisy = logits if deterministic else logits + rng.gumbel(size=logits.shape)
+        greedy = deterministic or self.head == "greedy"
+        noisy = logits if greedy else logits + rng.gumbel(size=logits.shape)
         actions: IntArray = noisy.argmax(axis=1)
         return actions
 
@@ -223,6 +242,7 @@ class CategoricalMLPPolicy(DiscretePolicy):
                 "hidden_sizes": list(self.hidden_sizes),
                 "activation": self.activation,
                 "obs_normalization": self.obs_normalization,
+                "head": self.head,
             },
             "state": {
                 **{key: value.tolist() for key, value in self.actor.arrays("actor").items()},
@@ -266,7 +286,56 @@ class GaussianMLPPolicy:
         return actions
 
 
-MLPPolicy = CategoricalMLPPolicy | GaussianMLPPolicy
+@dataclass
+class SquashedMLPPolicy:
+    """A bounded continuous action ``low + (tanh(u) + 1) (high - low) / 2``.
+
+    With ``d`` network outputs (DDPG, TD3, notes §9.2.4) ``u = MLP(x)``, a deterministic
+    policy; with ``2 d`` (SAC, notes §9.2.5) the outputs are the mean and log-std of a Gaussian
+    ``u`` (log-std clipped to ``[-20, 2]``), and the deterministic action is ``tanh`` of the mean.
+    """
+
+    encoding: ObsEncoding
+    action_spec: ActionSpec
+    actor: MLP
+    normalizer: ObsNormalizer
+
+    @property
+    def stochastic(self) -> bool:
+        return self.actor.sizes[-1] == 2 * self.action_spec.n
+
+    def act(
+        self, obs: ArrayLike, rng: np.random.Generator, deterministic: bool = False
+    ) -> FloatArray:
+        """Actions in the environment's bounds for a batch of raw observations."""
+        return self.sample(self.normalizer(self.encoding.encode(obs)), rng, deterministic)
+
+    def sample(
+        self, x: Float32Array, rng: np.random.Generator, deterministic: bool = False
+    ) -> FloatArray:
+        return self.scale(self.unit_action(x, rng, deterministic))
+
+    def unit_action(
+        self, x: Float32Array, rng: np.random.Generator, deterministic: bool = False
+    ) -> FloatArray:
+        """``tanh(u)`` in ``[-1, 1]^d``, the action space the learners work in."""
+        out = self.actor(x).astype(np.float64)
+        d = self.action_spec.n
+        u = out[:, :d]
+        if self.stochastic and not deterministic:
+            log_std = np.clip(out[:, d:], -20.0, 2.0)
+            u = u + np.exp(log_std) * rng.standard_normal(u.shape)
+        squashed: FloatArray = np.tanh(u)
+        return squashed
+
+    def scale(self, unit: FloatArray) -> FloatArray:
+        """``[-1, 1]^d`` to the action bounds."""
+        low, high = np.asarray(self.action_spec.low), np.asarray(self.action_spec.high)
+        scaled: FloatArray = low + (unit + 1.0) * (0.5 * (high - low))
+        return scaled
+
+
+MLPPolicy = CategoricalMLPPolicy | GaussianMLPPolicy | SquashedMLPPolicy
 
 
 def save_policy(
@@ -281,12 +350,17 @@ def save_policy(
     normalizer: ObsNormalizer,
     arrays: dict[str, NDArray[Any]],
     config: dict[str, Any],
+    head: str | None = None,
 ) -> Path:
     """Write ``policy.json`` and ``weights.npz`` into the directory ``path``; return it.
 
     ``arrays`` holds the actor's (and critic's) layers as :meth:`MLP.arrays` names them, and
-    ``log_std`` for a Gaussian head.
+    ``log_std`` for a Gaussian head. ``head`` defaults to ``softmax`` or ``gaussian``.
     """
+    head = head or default_head(action_spec)
+    allowed = DISCRETE_HEADS if action_spec.discrete else CONTINUOUS_HEADS
+    if head not in allowed:
+        raise ValueError(f"head must be one of {allowed} for {action_spec.kind} actions")
     from sdm_core import __version__
 
     path = Path(path)
@@ -301,6 +375,7 @@ def save_policy(
         "action": action_spec.to_dict(),
         "hidden_sizes": list(hidden_sizes),
         "activation": activation,
+        "head": head,
         "obs_normalization": normalizer.to_dict(),
         "config": config,
     }
@@ -309,6 +384,11 @@ def save_policy(
         contents: dict[str, Any] = {**arrays, **normalizer.arrays()}
         np.savez(file, **contents)
     return path
+
+
+def default_head(action_spec: ActionSpec) -> str:
+    """The head of a format-1 file (and of the policy-gradient actors)."""
+    return "softmax" if action_spec.discrete else "gaussian"
 
 
 def read_policy_files(path: str | Path) -> tuple[dict[str, Any], dict[str, NDArray[Any]]]:
@@ -341,6 +421,7 @@ def load_policy(path: str | Path, exploration: float = 0.0) -> MLPPolicy:
     encoding = ObsEncoding.from_dict(description["observation"])
     action_spec = ActionSpec.from_dict(description["action"])
     activation = str(description["activation"])
+    head = str(description.get("head", default_head(action_spec)))
     if action_spec.discrete:
         policy = CategoricalMLPPolicy(
             n_arms=action_spec.n,
@@ -349,13 +430,22 @@ def load_policy(path: str | Path, exploration: float = 0.0) -> MLPPolicy:
             hidden_sizes=[int(h) for h in description["hidden_sizes"]],
             activation=activation,
             obs_normalization=description["obs_normalization"],
+            head=head,
         )
         policy.load_state(arrays)
         return policy
+    normalizer = ObsNormalizer.restore(encoding.size, description["obs_normalization"], arrays)
+    if head == "squashed":
+        return SquashedMLPPolicy(
+            encoding=encoding,
+            action_spec=action_spec,
+            actor=MLP.from_arrays(arrays, "actor", activation),
+            normalizer=normalizer,
+        )
     return GaussianMLPPolicy(
         encoding=encoding,
         action_spec=action_spec,
         actor=MLP.from_arrays(arrays, "actor", activation),
         log_std=np.asarray(arrays["log_std"], dtype=np.float32),
-        normalizer=ObsNormalizer.restore(encoding.size, description["obs_normalization"], arrays),
+        normalizer=normalizer,
     )

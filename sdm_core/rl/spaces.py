@@ -3,6 +3,9 @@ or a bounded vector, both described by plain JSON values so that a saved policy 
 
 - ``Discrete(n)`` observations (state ids, as the landing-page MDP's) become one-hot vectors of
   length ``n``; ``Box`` observations are flattened to ``float32``.
+- a goal env's ``Dict`` observation (``observation``, ``achieved_goal``, ``desired_goal``, notes
+  §11) becomes the three concatenated in that order (:attr:`ObsEncoding.goal_slices` says where
+  the goals sit, for hindsight relabelling);
 - ``Discrete(n)`` actions are indices (a categorical head); ``Box`` actions are vectors (a
   diagonal-Gaussian head), clipped to the bounds only when sent to the environment.
 
@@ -17,6 +20,7 @@ Example:
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,13 +29,16 @@ from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
 Float32Array = NDArray[np.float32]
+#: The keys of a goal env's observation dict, in the order they are concatenated.
+GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 
 
 @dataclass(frozen=True)
 class ObsEncoding:
     """How raw observations become the network's ``(n, size)`` float32 input.
 
-    ``kind`` is ``"one_hot"`` (``n_states`` ids) or ``"box"`` (``shape``, flattened).
+    ``kind`` is ``"one_hot"`` (``n_states`` ids), ``"box"`` (``shape``, flattened) or ``"goal"``
+    (``shape`` is ``(observation size, goal size)``).
     """
 
     kind: str
@@ -44,13 +51,30 @@ class ObsEncoding:
             return cls(kind="one_hot", size=int(space.n))
         if isinstance(space, spaces.Box):
             return cls(kind="box", size=int(np.prod(space.shape)), shape=tuple(space.shape))
+        if isinstance(space, spaces.Dict) and set(space.spaces) == set(GOAL_KEYS):
+            obs_size, goal_size = (int(np.prod(space[key].shape or ())) for key in GOAL_KEYS[:2])
+            return cls(kind="goal", size=obs_size + 2 * goal_size, shape=(obs_size, goal_size))
         raise ValueError(
-            f"observations must be Discrete or Box for these networks, got {type(space).__name__}"
+            "observations must be Discrete, Box or a goal env's Dict for these networks, got "
+            f"{type(space).__name__}"
+        )
+
+    @property
+    def goal_slices(self) -> tuple[slice, slice]:
+        """Where ``achieved_goal`` and ``desired_goal`` sit in an encoded goal observation."""
+        if self.kind != "goal":
+            raise ValueError(f"a {self.kind!r} observation has no goals")
+        obs_size, goal_size = self.shape
+        return (
+            slice(obs_size, obs_size + goal_size),
+            slice(obs_size + goal_size, obs_size + 2 * goal_size),
         )
 
     def encode(self, obs: ArrayLike, check: bool = True) -> Float32Array:
         """A batch of raw observations as ``(n, size)`` float32 rows; ``check=False`` skips the
         validation (observations straight from an environment, in the rollout's hot path)."""
+        if self.kind == "goal":
+            return self._encode_goal(obs, check)
         array = np.asarray(obs)
         if self.kind == "one_hot":
             ids = array.reshape(-1)
@@ -68,8 +92,23 @@ class ObsEncoding:
             raise ValueError("observations must contain only finite numbers")
         return rows
 
+    def _encode_goal(self, obs: Any, check: bool) -> Float32Array:
+        if not isinstance(obs, Mapping):  # already flat rows (e.g. from a replay buffer)
+            return ObsEncoding("box", self.size, (self.size,)).encode(obs, check)
+        obs_size, goal_size = self.shape
+        parts = [
+            np.asarray(obs[key], dtype=np.float32).reshape(-1, size)
+            for key, size in zip(GOAL_KEYS, (obs_size, goal_size, goal_size), strict=True)
+        ]
+        rows = np.concatenate(parts, axis=1)
+        if check and rows.size and not np.isfinite(rows).all():
+            raise ValueError("observations must contain only finite numbers")
+        return rows
+
     def encode_one(self, obs: ArrayLike) -> Float32Array:
         """One raw observation as a ``(1, size)`` row, checking its shape."""
+        if self.kind == "goal":
+            return self.encode(obs)
         array = np.asarray(obs)
         expected = () if self.kind == "one_hot" else self.shape
         if array.shape != expected:
