@@ -1,6 +1,7 @@
-"""Policy gradients against Stable-Baselines3 2.9.2 / sb3-contrib in the same run (issue 15).
+"""Deep RL against Stable-Baselines3 2.9.2 / sb3-contrib in the same run (issues 15 and 16).
 
-For PPO, A2C and TRPO on CartPole-v1 with rl-baselines3-zoo's settings, trains this project's
+For PPO, A2C, TRPO (CartPole-v1, 100k steps), DQN (CartPole-v1, 50k steps), SAC, TD3 and DDPG
+(Pendulum-v1, 20k steps) with rl-baselines3-zoo's settings, trains this project's
 implementation and SB3's with the same hyperparameters and the same step budget, one torch
 thread each, alternating libraries seed by seed so that both see the same machine load. Each
 trained policy plays the same 20 evaluation episodes (same seeds), acting deterministically.
@@ -8,13 +9,14 @@ Prints, per algorithm and library, the mean evaluation return over seeds with it
 wall-clock and process CPU time, env steps/s, the ratios of ours to SB3's (the bar: at most 0.5
 with SB3's return; on a machine shared with other work the CPU-time ratio is the steadier
 figure, since the load of other processes moves wall-clock between runs), and how many seeds
-reach 475 (the CartPole-v1 threshold the issue asks of PPO and TRPO
-on at least 2 of 3 seeds).
+reach the task's bar (475 on CartPole-v1, asked of PPO, TRPO and DQN on at least 2 of 3 seeds;
+-200 on Pendulum-v1, asked of SAC, TD3 and DDPG).
 
 Needs the benchmark extra: ``pip install -e '.[deep,bench]'``. Run::
 
     .venv/bin/python benchmarks/rl.py                      # PPO, A2C, TRPO, 3 seeds each
     .venv/bin/python benchmarks/rl.py --algo ppo --seeds 1 --json rl.json
+    .venv/bin/python benchmarks/rl.py --algo dqn --algo sac --algo td3 --algo ddpg
 """
 
 from __future__ import annotations
@@ -30,17 +32,31 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
-from sdm_core.deep import a2c, ppo, trpo
+from sdm_core.deep import a2c, ddpg, dqn, ppo, sac, td3, trpo
 from sdm_core.rl.evaluation import evaluate, summarize
 from sdm_core.rl.normalization import ObsNormalizer
 
-ENV = "CartPole-v1"
-STEPS = 100_000
+#: Each algorithm's task and budget (the zoo's), and the return that counts as solved there.
+TASKS = {
+    "ppo": ("CartPole-v1", 100_000),
+    "a2c": ("CartPole-v1", 100_000),
+    "trpo": ("CartPole-v1", 100_000),
+    "dqn": ("CartPole-v1", 50_000),
+    "sac": ("Pendulum-v1", 20_000),
+    "td3": ("Pendulum-v1", 20_000),
+    "ddpg": ("Pendulum-v1", 20_000),
+}
+SOLVED = {"CartPole-v1": 475.0, "Pendulum-v1": -200.0}
 EVAL_EPISODES, EVAL_SEED = 20, 10_000
 
 
 def ours(algorithm: str) -> tuple[Callable[..., Any], Any]:
-    """This project's train function and config with the zoo's CartPole-v1 settings."""
+    """This project's train function and config with the zoo's settings for its task."""
+    if algorithm == "dqn":
+        return dqn.train, dqn.CARTPOLE
+    if algorithm in ("sac", "td3", "ddpg"):
+        module = {"sac": sac, "td3": td3, "ddpg": ddpg}[algorithm]
+        return module.train, module.PENDULUM
     if algorithm == "ppo":
         return ppo.train, ppo.Config(
             n_envs=8,
@@ -70,11 +86,54 @@ def ours(algorithm: str) -> tuple[Callable[..., Any], Any]:
 
 
 def sb3(algorithm: str, seed: int) -> Any:
-    """SB3's model with the same settings (zoo hyperparams/{ppo,a2c,trpo}.yml, CartPole-v1)."""
+    """SB3's model with the same settings (zoo hyperparams/{algorithm}.yml for its task)."""
     from sb3_contrib import TRPO
-    from stable_baselines3 import A2C, PPO
+    from stable_baselines3 import A2C, DDPG, DQN, PPO, SAC, TD3
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.noise import NormalActionNoise
 
+    ENV = TASKS[algorithm][0]
+    if algorithm == "dqn":
+        return DQN(
+            "MlpPolicy",
+            make_vec_env(ENV, n_envs=1, seed=seed),
+            learning_rate=2.3e-3,
+            batch_size=64,
+            buffer_size=100_000,
+            learning_starts=1000,
+            gamma=0.99,
+            target_update_interval=10,
+            train_freq=256,
+            gradient_steps=128,
+            exploration_fraction=0.16,
+            exploration_final_eps=0.04,
+            policy_kwargs={"net_arch": [256, 256]},
+            seed=seed,
+            device="cpu",
+        )
+    if algorithm == "sac":
+        return SAC(
+            "MlpPolicy",
+            make_vec_env(ENV, n_envs=1, seed=seed),
+            learning_rate=1e-3,
+            seed=seed,
+            device="cpu",
+        )
+    if algorithm in ("td3", "ddpg"):
+        return {"td3": TD3, "ddpg": DDPG}[algorithm](
+            "MlpPolicy",
+            make_vec_env(ENV, n_envs=1, seed=seed),
+            gamma=0.98,
+            buffer_size=200_000,
+            learning_starts=10_000,
+            action_noise=NormalActionNoise(np.zeros(1), 0.1 * np.ones(1)),
+            gradient_steps=1,
+            train_freq=1,
+            learning_rate=1e-3,
+            policy_kwargs={"net_arch": [400, 300]},
+            seed=seed,
+            device="cpu",
+        )
     if algorithm == "ppo":
         return PPO(
             "MlpPolicy",
@@ -119,7 +178,7 @@ class SB3Actor:
 
     def __init__(self, model: Any) -> None:
         self.model = model
-        self.normalizer = ObsNormalizer(4, enabled=False)
+        self.normalizer = ObsNormalizer(model.observation_space.shape[0], enabled=False)
 
     def sample(self, x: Any, rng: np.random.Generator, deterministic: bool = False) -> Any:
         return self.model.predict(x, deterministic=True)[0]
@@ -142,19 +201,20 @@ def timed(library: str, algorithm: str, seed: int, train: Callable[[], Any]) -> 
     wall, cpu = time.perf_counter(), time.process_time()
     policy = train()
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-    score = evaluate(policy, ENV, n_episodes=EVAL_EPISODES, seed=EVAL_SEED).mean
+    score = evaluate(policy, TASKS[algorithm][0], n_episodes=EVAL_EPISODES, seed=EVAL_SEED).mean
     return Measure(library, algorithm, seed, wall, cpu, score)
 
 
 def train_sb3(algorithm: str, seed: int) -> SB3Actor:
     model = sb3(algorithm, seed)
-    model.learn(STEPS)
+    model.learn(TASKS[algorithm][1])
     return SB3Actor(model)
 
 
 def train_ours(algorithm: str, seed: int) -> Any:
     train, config = ours(algorithm)
-    return train(ENV, config, steps=STEPS, seed=seed).policy
+    env, steps = TASKS[algorithm]
+    return train(env, config, steps=steps, seed=seed).policy
 
 
 def measure(algorithm: str, seed: int) -> tuple[Measure, Measure]:
@@ -179,7 +239,8 @@ def a2c_gradient_gap() -> float:
     from sdm_core.deep.networks import Actor, critic, linear_layers
     from sdm_core.rl.spaces import ActionSpec, ObsEncoding
 
-    policy = A2C("MlpPolicy", make_vec_env(ENV, n_envs=8, seed=0), seed=0, device="cpu").policy
+    env = TASKS["a2c"][0]
+    policy = A2C("MlpPolicy", make_vec_env(env, n_envs=8, seed=0), seed=0, device="cpu").policy
     encoding = ObsEncoding("box", 4, (4,))
     actor = Actor(encoding, ActionSpec("discrete", 2), [64, 64])
     value = critic(encoding, [64, 64], "tanh", True)
@@ -209,7 +270,7 @@ def a2c_gradient_gap() -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--algo", action="append", choices=["ppo", "a2c", "trpo"])
+    parser.add_argument("--algo", action="append", choices=list(TASKS))
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--json", help="write the measurements to this JSON file")
     args = parser.parse_args()
@@ -236,10 +297,10 @@ def report(algorithms: list[str], seeds: int, json_path: str | None) -> None:
                 f" (cpu {mine.cpu_seconds / theirs.cpu_seconds:.2f})",
                 flush=True,
             )
-    print(f"\n{ENV}, {STEPS} steps, {EVAL_EPISODES} evaluation episodes per policy, 1 torch thread")
+    print(f"\n{EVAL_EPISODES} evaluation episodes per policy, 1 torch thread")
     print(
-        f"{'algo':5} {'lib':4} {'return (95% CI)':>17} {'wall s':>7} {'cpu s':>7}"
-        f" {'steps/s':>8} {'wall ratio':>10} {'cpu ratio':>9}  seeds >= 475"
+        f"{'algo':5} {'lib':4} {'env':12} {'steps':>7} {'return (95% CI)':>17} {'wall s':>7}"
+        f" {'cpu s':>7} {'steps/s':>8} {'wall ratio':>10} {'cpu ratio':>9}  seeds solved"
     )
     for algorithm in dict.fromkeys(row.algorithm for row in rows):
         by_library = {
@@ -248,14 +309,16 @@ def report(algorithms: list[str], seeds: int, json_path: str | None) -> None:
         }
         sb3_wall = float(np.mean([row.seconds for row in by_library["sb3"]]))
         sb3_cpu = float(np.mean([row.cpu_seconds for row in by_library["sb3"]]))
+        env, steps = TASKS[algorithm]
         for library, measures in by_library.items():
             score = summarize(np.array([row.evaluation for row in measures]))
             wall = float(np.mean([row.seconds for row in measures]))
             cpu = float(np.mean([row.cpu_seconds for row in measures]))
-            reached = sum(row.evaluation >= 475 for row in measures)
+            reached = sum(row.evaluation >= SOLVED[env] for row in measures)
             print(
-                f"{algorithm:5} {library:4} {score.mean:7.1f} +/- {score.half_width:5.1f}"
-                f" {wall:7.1f} {cpu:7.1f} {STEPS / wall:8.0f} {wall / sb3_wall:10.2f}"
+                f"{algorithm:5} {library:4} {env:12} {steps:7d}"
+                f" {score.mean:7.1f} +/- {score.half_width:5.1f}"
+                f" {wall:7.1f} {cpu:7.1f} {steps / wall:8.0f} {wall / sb3_wall:10.2f}"
                 f" {cpu / sb3_cpu:9.2f}  {reached}/{len(measures)}"
             )
     if json_path:

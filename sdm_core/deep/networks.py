@@ -147,3 +147,32 @@ def as_tensor(array: NDArray[Any]) -> Tensor:
     if array.dtype == np.float64:
         array = array.astype(np.float32)
     return torch.from_numpy(np.ascontiguousarray(array))
+
+
+class Critics(nn.Module):
+    """``n`` critics ``Q_phi_j(s, a)`` (twin critics for TD3 and SAC, notes §9.2.4-§9.2.5) as one
+    ensemble of ReLU MLPs: each layer is one batched matrix product over the critics, so two
+    critics cost about one call. Initialized as ``nn.Linear`` (uniform in ``+/- 1/sqrt(fan_in)``),
+    independently per critic. ``forward(x, a)`` gives ``(n, batch)`` values."""
+
+    def __init__(self, n: int, n_inputs: int, hidden_sizes: Sequence[int]) -> None:
+        super().__init__()
+        sizes = [n_inputs, *hidden_sizes, 1]
+        self.n = n
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in itertools.pairwise(sizes):
+            bound = 1.0 / math.sqrt(fan_in)
+            self.weights.append(
+                nn.Parameter(torch.empty(n, fan_in, fan_out).uniform_(-bound, bound))
+            )
+            self.biases.append(nn.Parameter(torch.empty(n, 1, fan_out).uniform_(-bound, bound)))
+
+    def forward(self, obs: Tensor, actions: Tensor) -> Tensor:
+        h = torch.cat([obs, actions], dim=1).expand(self.n, -1, -1)
+        last = len(self.weights) - 1
+        for i, (W, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            h = torch.baddbmm(b, h, W)
+            if i < last:
+                h = torch.relu(h)
+        return h[..., 0]

@@ -4,7 +4,7 @@ and ``train(env, config, steps, seed, progress)``; :func:`make_config` builds a 
 ``key=value`` strings, checking names and values.
 
 >>> sorted(ALGORITHMS)
-['a2c', 'npg', 'ppo', 'reinforce', 'trpo']
+['a2c', 'ddpg', 'dqn', 'npg', 'ppo', 'reinforce', 'sac', 'td3', 'trpo']
 >>> parse_value("hidden_sizes", tuple[int, ...], "64,64")
 (64, 64)
 """
@@ -24,6 +24,10 @@ ALGORITHMS: dict[str, str] = {
     "npg": "sdm_core.deep.npg",
     "trpo": "sdm_core.deep.trpo",
     "ppo": "sdm_core.deep.ppo",
+    "dqn": "sdm_core.deep.dqn",
+    "ddpg": "sdm_core.deep.ddpg",
+    "td3": "sdm_core.deep.td3",
+    "sac": "sdm_core.deep.sac",
 }
 
 
