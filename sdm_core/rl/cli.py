@@ -111,7 +111,10 @@ def train_command(
             def progress(done: int, recent: float, seed: int = seed) -> None:
                 update(f"seed {seed}: return {recent:7.1f}", seed * steps + min(done, steps))
 
-            result = module.train(env, config, steps=steps, seed=seed, progress=progress)
+            try:
+                result = module.train(env, config, steps=steps, seed=seed, progress=progress)
+            except ValueError as error:  # an algorithm that cannot run on this env says so
+                fail(str(error))  # at its start, before any step
             evaluation = evaluate(result.policy, env, n_episodes=eval_episodes, seed=10_000 + seed)
             typer.echo(
                 f"{algorithm} on {env}, seed {seed}: evaluation return {evaluation} "

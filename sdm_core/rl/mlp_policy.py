@@ -50,7 +50,7 @@ from sdm_core.learner import (
     eligible_masks,
 )
 from sdm_core.rl.normalization import ObsNormalizer
-from sdm_core.rl.spaces import ActionSpec, Float32Array, ObsEncoding
+from sdm_core.rl.spaces import ActionSpec, Float32Array, ObsEncoding, Observations
 
 ArrayFloat = TypeVar("ArrayFloat", np.float32, np.float64)
 
@@ -213,7 +213,7 @@ class CategoricalMLPPolicy(DiscretePolicy):
         return softmax(logits)
 
     def act(
-        self, obs: ArrayLike, rng: np.random.Generator, deterministic: bool = False
+        self, obs: Observations, rng: np.random.Generator, deterministic: bool = False
     ) -> IntArray:
         """Actions for a batch of raw observations: drawn, or the most likely."""
         return self.sample(self.normalizer(self.encoding.encode(obs)), rng, deterministic)
@@ -269,7 +269,7 @@ class GaussianMLPPolicy:
     normalizer: ObsNormalizer
 
     def act(
-        self, obs: ArrayLike, rng: np.random.Generator, deterministic: bool = False
+        self, obs: Observations, rng: np.random.Generator, deterministic: bool = False
     ) -> FloatArray:
         """Actions for a batch of raw observations (unclipped; the env adapter clips)."""
         return self.sample(self.normalizer(self.encoding.encode(obs)), rng, deterministic)
@@ -305,7 +305,7 @@ class SquashedMLPPolicy:
         return self.actor.sizes[-1] == 2 * self.action_spec.n
 
     def act(
-        self, obs: ArrayLike, rng: np.random.Generator, deterministic: bool = False
+        self, obs: Observations, rng: np.random.Generator, deterministic: bool = False
     ) -> FloatArray:
         """Actions in the environment's bounds for a batch of raw observations."""
         return self.sample(self.normalizer(self.encoding.encode(obs)), rng, deterministic)

@@ -29,6 +29,8 @@ from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
 Float32Array = NDArray[np.float32]
+#: Raw observations: arrays, or a goal env's dict of arrays.
+Observations = ArrayLike | Mapping[str, ArrayLike]
 #: The keys of a goal env's observation dict, in the order they are concatenated.
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 
@@ -70,7 +72,7 @@ class ObsEncoding:
             slice(obs_size + goal_size, obs_size + 2 * goal_size),
         )
 
-    def encode(self, obs: ArrayLike, check: bool = True) -> Float32Array:
+    def encode(self, obs: Observations, check: bool = True) -> Float32Array:
         """A batch of raw observations as ``(n, size)`` float32 rows; ``check=False`` skips the
         validation (observations straight from an environment, in the rollout's hot path)."""
         if self.kind == "goal":
@@ -105,7 +107,7 @@ class ObsEncoding:
             raise ValueError("observations must contain only finite numbers")
         return rows
 
-    def encode_one(self, obs: ArrayLike) -> Float32Array:
+    def encode_one(self, obs: Observations) -> Float32Array:
         """One raw observation as a ``(1, size)`` row, checking its shape."""
         if self.kind == "goal":
             return self.encode(obs)

@@ -81,7 +81,7 @@ def test_train_runs_on_an_sdm_environment(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["train", "dqn"], "unknown algorithm 'dqn'"),
+        (["train", "nosuch"], "unknown algorithm 'nosuch'"),
         (["train", "ppo", "--env", "NoSuchEnv-v9"], "unknown environment 'NoSuchEnv-v9'"),
         (["train", "ppo", "-p", "clip=0.1"], "unknown parameter(s) clip for ppo"),
         (["train", "ppo", "-p", "n_envs=two"], "bad value for n_envs: 'two' is not an integer"),
