@@ -78,6 +78,8 @@ nav:
       - Simulation: simulation.md
       - Dynamic programming: dynamic-programming.md
       - Q-learning: q-learning.md
+      - Policy gradients: policy-gradients.md
+      - Value-based and off-policy RL: value-based.md
       - Offline evaluation: offline-evaluation.md
   - Service:
       - HTTP API: api.md
