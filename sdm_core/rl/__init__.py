@@ -3,6 +3,9 @@
 - :mod:`~sdm_core.rl.batch`: :class:`Transitions`, the one experience format (npz, no pickle);
 - :mod:`~sdm_core.rl.returns`: whole returns, reward-to-go, n-step returns, GAE;
 - :mod:`~sdm_core.rl.rollout`: the preallocated rollout buffer, rollouts, whole episodes;
+- :mod:`~sdm_core.rl.replay`: the replay buffer, prioritized replay (sum-tree), n-step folding,
+  hindsight relabelling;
+- :mod:`~sdm_core.rl.fqi`: fitted Q iteration with tabular and linear regressors;
 - :mod:`~sdm_core.rl.vec_env`: Gymnasium vector envs with same-step autoreset and final
   observations for bootstrapping truncated episodes;
 - :mod:`~sdm_core.rl.normalization`: observation normalization and reward scaling;
