@@ -15,5 +15,6 @@ off-policy ones of §9.2, one file each.
   :mod:`~sdm_core.deep.off_policy` (the replay loop and HER, §11.1): what they share.
 
 Each algorithm module has a ``Config`` dataclass (the paper's defaults) and
-``train(env, config, steps, seed, progress) -> TrainResult``.
+``train(env, config, steps, seed, progress)`` returning a ``TrainResult`` (on-policy) or an
+``OffPolicyResult`` (off-policy); both have ``policy``, ``save``, ``episodes`` and ``seconds``.
 """
