@@ -17,6 +17,7 @@ Needs the benchmark extra: ``pip install -e '.[deep,bench]'``. Run::
     .venv/bin/python benchmarks/rl.py                      # PPO, A2C, TRPO, 3 seeds each
     .venv/bin/python benchmarks/rl.py --algo ppo --seeds 1 --json rl.json
     .venv/bin/python benchmarks/rl.py --algo dqn --algo sac --algo td3 --algo ddpg
+    .venv/bin/python benchmarks/rl.py --algo sac --seeds 1 --steps 3000   # speed ratio only
 """
 
 from __future__ import annotations
@@ -273,7 +274,15 @@ def main() -> None:
     parser.add_argument("--algo", action="append", choices=list(TASKS))
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--json", help="write the measurements to this JSON file")
+    parser.add_argument(
+        "--steps",
+        type=int,
+        help="override every task's step budget (a quick speed ratio; returns then fall short)",
+    )
     args = parser.parse_args()
+    if args.steps:
+        for name, (env, _) in TASKS.items():
+            TASKS[name] = (env, args.steps)
     torch.set_num_threads(1)
     with threadpool_limits(limits=1):  # one BLAS thread too, for both libraries
         report(args.algo or ["ppo", "a2c", "trpo"], args.seeds, args.json)
