@@ -78,8 +78,9 @@ nav:
       - Simulation: simulation.md
       - Dynamic programming: dynamic-programming.md
       - Q-learning: q-learning.md
-      - Offline evaluation: offline-evaluation.md
       - Policy gradients: policy-gradients.md
+      - Value-based and off-policy RL: value-based.md
+      - Offline evaluation: offline-evaluation.md
   - Service:
       - HTTP API: api.md
       - Dashboard: dashboard.md
