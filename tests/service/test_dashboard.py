@@ -341,7 +341,8 @@ def test_the_sampler_on_a_redis_cluster_keeps_each_series_in_its_policys_slot(
         for name in names:
             config = PolicyConfig(name=name, algorithm="ucb", arms=("a", "b"), created_at=1.0)
             assert await store.create_policy(config)
-        assert await sampler.sample() == len(names)
+        # The cluster is the suite's: other tests' policies may be on it too.
+        assert await sampler.sample() >= len(names)
         latest = await sampler.series.latest(names)
         assert all(snapshot is not None and snapshot.previous is None for snapshot in latest)
         for name in names:
