@@ -258,11 +258,13 @@ def test_every_block_is_marked(path: Path) -> None:
     assert problems(parse(path)) == []
 
 
-@pytest.mark.parametrize("path", pages(), ids=page_id)
+def pages_with_examples() -> list[Path]:
+    return [path for path in pages() if any(block.kind == "run" for block in parse(path))]
+
+
+@pytest.mark.parametrize("path", pages_with_examples(), ids=page_id)
 def test_the_examples_run_and_print_what_the_page_shows(path: Path, tmp_path: Path) -> None:
     blocks = [block for block in parse(path) if block.kind == "run"]
-    if not blocks:
-        pytest.skip("no example to run")
     page = PageRun(path, tmp_path)
     try:
         for block in blocks:

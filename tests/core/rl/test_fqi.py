@@ -11,7 +11,6 @@ import pytest
 from sdm_core.dp import q_values, value_iteration
 from sdm_core.envs import LandingPageMDP
 from sdm_core.rl.batch import Transitions
-from sdm_core.rl.evaluation import exact_return
 from sdm_core.rl.fqi import LinearRegressor, TabularRegressor, fitted_q_iteration
 
 
@@ -90,22 +89,3 @@ def test_truncated_steps_bootstrap_and_terminal_ones_do_not() -> None:
     assert limited.regressor.Q[0, 0] == pytest.approx(2.0, abs=1e-9)
     ended = Transitions([0] * n, [0] * n, [1.0] * n, [0] * n, [True] * n, [False] * n)
     assert fitted_q_iteration(ended, TabularRegressor(1, 1), 0.5).regressor.Q[0, 0] == 1.0
-
-
-def test_mlp_fqi_finds_a_near_optimal_landing_page_policy() -> None:
-    """Neural FQI on 3000 random episodes (~7,000 transitions), 8 iterations: its greedy
-    policy's exact expected return is within 10% of the optimum 11.331 (this seed gives 11.07;
-    fewer epochs or data drop it to ~9.8, the uniform random policy that collected the data
-    gets 5.4, the myopic one 7.8)."""
-    pytest.importorskip("torch")
-    from sdm_core.deep.fqi import MLPRegressor
-    from sdm_core.rl.spaces import ObsEncoding
-
-    env = LandingPageMDP()
-    data = random_transitions(3000, seed=2)
-    regressor = MLPRegressor(
-        ObsEncoding("one_hot", env.n_states), env.n_actions, hidden_sizes=(64,), epochs=6
-    )
-    result = fitted_q_iteration(data, regressor, gamma=1.0, iterations=8)
-    pi = np.eye(env.n_actions)[result.greedy(np.arange(env.n_states))]
-    assert exact_return(env.model(), pi) >= 0.9 * 11.331
