@@ -146,12 +146,14 @@ def estimate_bandit(
 
     class OneTarget:
         def start(self, chunk: LoggedEvents) -> None:
-            self.pi = checked_target(target(chunk), chunk)
+            self.pi = target_array(target(chunk), chunk)
 
         def add(
             self, block: LoggedEvents, rows: slice, q: FloatArray | None, fold: IntArray | None
         ) -> None:
-            run.add(block, self.pi[rows], q, fold)
+            pi = self.pi[rows]
+            check_distributions(pi, block.describe)  # checked while the block is in cache
+            run.add(block, pi, q, fold)
 
     estimation_pass(source, [OneTarget()], model, covariance=covariance, progress=progress)
     return run.estimates()
@@ -256,9 +258,9 @@ def estimation_pass(
             progress(len(chunk))
 
 
-def checked_target(probabilities: FloatArray, chunk: LoggedEvents) -> FloatArray:
-    """``probabilities`` as a float array if it is a valid ``(n, K)`` target for ``chunk``:
-    non-negative, finite, each row summing to 1; a ValueError naming the event otherwise."""
+def target_array(probabilities: FloatArray, chunk: LoggedEvents) -> FloatArray:
+    """``probabilities`` as a float array if it has the ``(n, K)`` shape of a target for
+    ``chunk``; a ValueError otherwise."""
     pi = np.asarray(probabilities, dtype=np.float64)
     n, K = len(chunk), chunk.n_arms
     if pi.shape != (n, K):
@@ -266,7 +268,14 @@ def checked_target(probabilities: FloatArray, chunk: LoggedEvents) -> FloatArray
             f"target probabilities must have shape (events, arms) = ({n}, {K}) for this chunk, "
             f"got {pi.shape}"
         )
-    for start in range(0, n, BLOCK):  # in blocks that stay in cache
+    return pi
+
+
+def checked_target(probabilities: FloatArray, chunk: LoggedEvents) -> FloatArray:
+    """``probabilities`` as a float array if it is a valid ``(n, K)`` target for ``chunk``:
+    non-negative, finite, each row summing to 1; a ValueError naming the event otherwise."""
+    pi = target_array(probabilities, chunk)
+    for start in range(0, len(chunk), BLOCK):  # in blocks that stay in cache
         check_distributions(pi[start : start + BLOCK], _namer(chunk, start))
     return pi
 

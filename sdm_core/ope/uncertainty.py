@@ -134,15 +134,16 @@ class StreamingMoments:
         m = len(columns[0]) if columns else 0
         if not m:
             return
-        mean = np.array([column.sum() for column in columns]) / m
-        centred = [column - mu for column, mu in zip(columns, mean, strict=True)]
+        block_mean = [float(column.sum()) / m for column in columns]  # Python floats: a
+        # float subtracted from an array is quicker than a NumPy scalar, and the same numbers
+        centred = [column - mu for column, mu in zip(columns, block_mean, strict=True)]
         c = len(columns)
         M2 = np.full((c, c), np.nan)
         for i in range(c):
             for j in range(i, i + 1) if self.diagonal else range(i + 1):
                 # one dot product each: faster than X.T @ X for few columns
                 M2[i, j] = M2[j, i] = np.einsum("i,i->", centred[i], centred[j])
-        delta = mean - self.mean
+        delta = np.array(block_mean) - self.mean
         total = self.n + m
         self.mean = self.mean + delta * (m / total)
         self.M2 = self.M2 + M2 + np.outer(delta, delta) * (self.n * m / total)
