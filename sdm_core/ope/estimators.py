@@ -539,40 +539,38 @@ class ClippedIPS(TunedEstimator):
 
 
 @dataclass(frozen=True)
-class SwitchDR(TunedEstimator):
-    name = "switch_dr"
+class TunedDR(TunedEstimator):
+    """A tuned estimator of DR's form: ``dm_i + w_hat_i (r_i - q_hat(x_i, a_i))``."""
+
     uses_model = True
     model_variance = True
-    lambdas: tuple[float, ...] = SWITCH_LAMBDAS
-    unsupported = "Switch-DR has only its reward model's guess for them"
-    verb = "switches DR's correction off for"
-    consequence = "those events count on the reward model alone, and carry its error"
 
     def base(self, t: Terms) -> FloatArray:
         return t.dm
 
     def target(self, t: Terms) -> FloatArray:
         return t.residual
+
+
+@dataclass(frozen=True)
+class SwitchDR(TunedDR):
+    name = "switch_dr"
+    lambdas: tuple[float, ...] = SWITCH_LAMBDAS
+    unsupported = "Switch-DR has only its reward model's guess for them"
+    verb = "switches DR's correction off for"
+    consequence = "those events count on the reward model alone, and carry its error"
 
     def modified(self, w: FloatArray, lam: float) -> FloatArray:
         return np.where(w <= lam, w, 0.0)
 
 
 @dataclass(frozen=True)
-class DRos(TunedEstimator):
+class DRos(TunedDR):
     name = "dr_os"
-    uses_model = True
-    model_variance = True
     lambdas: tuple[float, ...] = SHRINKAGE_LAMBDAS
     unsupported = "DRos has only its reward model's guess for them"
     verb = "shrinks the weights of"
     consequence = "shrinking pulls the estimate toward DM's (Su et al. 2020)"
-
-    def base(self, t: Terms) -> FloatArray:
-        return t.dm
-
-    def target(self, t: Terms) -> FloatArray:
-        return t.residual
 
     def modified(self, w: FloatArray, lam: float) -> FloatArray:
         if lam == math.inf:
