@@ -57,6 +57,9 @@ class CachedPolicy:
     epoch: str
     revision: int
     checked_at: float
+    #: When a reward last found the config current (its model may be older: rewards do not
+    #: read it). 0: never.
+    config_checked_at: float = 0.0
     #: A context-free policy's distribution over all arms, computed once per model version
     #: (it is the same for every decision until the model moves).
     free_probabilities: FloatArray | None = None
@@ -98,6 +101,26 @@ class DecisionEngine:
             refresh.add_done_callback(lambda done: self.refreshed(name, done))
         # Shielded: a request that goes away does not cancel the refresh the others await.
         return await asyncio.shield(refresh)
+
+    async def current_config(self, name: str) -> CachedPolicy:
+        """The cached policy for what a reward needs of it: its config and its reward range,
+        not its model. A reward changes the model version, so under rewards alone
+        :meth:`cached_policy` would read the whole model again every
+        ``model_refresh_seconds`` (LinUCB's A, inverted) for nothing; this checks that the
+        config is the cached one (its epoch and revision: one small read) and leaves the model
+        to the next decision."""
+        cached = self.cache.get(name)
+        if cached is None or name in self.refreshing:
+            return await self.cached_policy(name)
+        now = time.monotonic()
+        last = max(cached.checked_at, cached.config_checked_at)
+        if now - last < self.settings.model_refresh_seconds:
+            return cached
+        current = await self.store.model_version(name)
+        if current is not None and current[1:] == (cached.epoch, cached.revision):
+            cached.config_checked_at = now
+            return cached
+        return await self.cached_policy(name)  # deleted, reset or new settings
 
     def refreshed(self, name: str, done: asyncio.Future[CachedPolicy]) -> None:
         """Cache what a refresh read, unless the policy was forgotten meanwhile."""
@@ -220,7 +243,7 @@ class DecisionEngine:
     ) -> RewardStatus | Literal["unknown"]:
         """The outcome of a reward: ``unknown`` for an event never decided or expired (nothing
         changes; the v1 route answers 404 for it, the Personalizer routes 204)."""
-        cached = await self.cached_policy(name)
+        cached = await self.current_config(name)
         config, policy = cached.config, cached.policy
         if config.observes == "state":
             return await self.reward_step(config, event_id, reward, next_state, done)

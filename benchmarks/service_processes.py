@@ -36,9 +36,25 @@ CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 K, D = 10, 20
 ARMS = [f"arm-{k}" for k in range(K)]
+#: The sparse LinUCB's context: SPARSE_NONZERO of its SPARSE_D features are set in each request.
+SPARSE_D, SPARSE_NONZERO = 128, 8
+#: The Q-learning policy's states; each of its sessions is one step, from a state in turn.
+N_STATES = 50
 POLICIES: dict[str, dict[str, Any]] = {
     "ucb": {"name": "bench-ucb", "algorithm": "ucb", "arms": ARMS},
     "linucb": {"name": "bench-linucb", "algorithm": "linucb", "arms": ARMS, "context_dim": D},
+    "linucb128": {
+        "name": "bench-linucb128",
+        "algorithm": "linucb",
+        "arms": ARMS,
+        "context_dim": SPARSE_D,
+    },
+    "qlearning": {
+        "name": "bench-qlearning",
+        "algorithm": "qlearning",
+        "arms": ARMS,
+        "n_states": N_STATES,
+    },
     "personalizer": {"name": "personalizer"},  # the loop creates itself at its first rank
 }
 

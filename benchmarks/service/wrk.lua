@@ -1,15 +1,18 @@
 -- wrk script of benchmarks/service.py: POSTs a JSON body built per request, reports in JSON.
 --
--- wrk -s wrk.lua URL -- MODE PATH PREFIX DIM [LIMITS]
---   MODE    noop | decide | reward | rank | pzreward (the last two: the Personalizer routes)
+-- wrk -s wrk.lua URL -- MODE PATH PREFIX DIM [LIMITS | NONZERO]
+--   MODE    noop | decide | reward | rank | pzreward (the Personalizer routes) | step | endstep
+--           (a session's step, decided then rewarded with done: each session is one step)
 --   PATH    the route, e.g. /v1/policies/bench-ucb/decide (pzreward: /personalizer/v1.0/events/,
 --           to which <id>/reward is appended)
---   PREFIX  event ids are PREFIX-<thread>-<n>, n = 1, 2, ... in each thread
+--   PREFIX  event ids are PREFIX-<thread>-<n>, n = 1, 2, ... in each thread (and session ids)
 --   DIM     context length (0: no context; the no-op always sends DIM floats); rank: the number
---           of actions, each with a category, a price and a flag
---   LIMITS  reward and pzreward only: per thread, the ids PREFIX-<thread>-1..LIMIT known to exist (comma
---           separated); a thread that has used all of its ids stops, and its rate is then taken
---           over the time it ran (wrk itself would divide by the whole duration)
+--           of actions, each with a category, a price and a flag; step: the number of states
+--   LIMITS  reward, pzreward and endstep: per thread, the ids PREFIX-<thread>-1..LIMIT known to
+--           exist (comma separated); a thread that has used all of its ids stops, and its rate is
+--           then taken over the time it ran (wrk itself would divide by the whole duration)
+--   NONZERO decide only: how many of the DIM context values are set (the others are 0: sparse
+--           contexts); all of them if not given
 -- wrk calls request() once in thread 1 to check the script before sending anything, so that
 -- thread's id 1 is never sent: neither decided nor rewarded.
 -- Every thread draws its bodies from 64 contexts made in init(), so the per-request Lua work is
@@ -47,7 +50,8 @@ local headers = { ["Content-Type"] = "application/json" }
 
 function init(args)
   mode, path, prefix, dim = args[1], args[2], args[3], tonumber(args[4])
-  if mode == "reward" or mode == "pzreward" then
+  local rewarding = mode == "reward" or mode == "pzreward" or mode == "endstep"
+  if rewarding then
     local limits = {}
     for n in string.gmatch(args[5], "[^,]+") do
       limits[#limits + 1] = tonumber(n)
@@ -60,10 +64,15 @@ function init(args)
       contexts[i] = string.format(
         '[{"user":{"tier":"t%d","visits":%d,"country":"c%d"}},{"device":{"mobile":%s}}]',
         i % 4, i % 10, i % 7, i % 2 == 0 and "true" or "false")
-    else
+    elseif mode ~= "step" then
+      local n = mode == "noop" and math.max(dim, 1) or dim
+      local set = (mode == "decide" and args[5]) and tonumber(args[5]) or n
       local floats = {}
-      for j = 1, (mode == "noop" and math.max(dim, 1) or dim) do
-        floats[j] = string.format("%.6f", math.random())
+      for j = 1, n do
+        floats[j] = "0"
+      end
+      for j = 1, set do  -- the first of every n/set positions, shifted by the context's number
+        floats[(math.floor((j - 1) * n / set) + i) % n + 1] = string.format("%.6f", math.random())
       end
       contexts[i] = table.concat(floats, ",")
     end
@@ -91,6 +100,9 @@ function request()
   elseif mode == "rank" then
     body = '{"contextFeatures":' .. contexts[counter % 64 + 1] .. ',"actions":' .. actions ..
       ',"eventId":"' .. id .. '"}'
+  elseif mode == "step" then
+    body = '{"session_id":"' .. id .. '","state":' .. (counter % dim) .. ',"event_id":"' .. id ..
+      '"}'
   elseif mode == "decide" then
     if dim > 0 then
       body = '{"context":[' .. contexts[counter % 64 + 1] .. '],"event_id":"' .. id .. '"}'
@@ -108,6 +120,8 @@ function request()
     if mode == "pzreward" then
       route = path .. id .. "/reward"
       body = '{"value":' .. values[counter % 4 + 1] .. "}"
+    elseif mode == "endstep" then
+      body = '{"event_id":"' .. id .. '","reward":' .. rewards[counter % 4 + 1] .. ',"done":true}'
     else
       body = '{"event_id":"' .. id .. '","reward":' .. rewards[counter % 4 + 1] .. "}"
     end

@@ -109,7 +109,9 @@ class LinUCB(BanditPolicy):
         models = 1 if self.shared_model else self.n_arms
         self.A = np.tile(self.lam * identity, (models, 1, 1))  # line 5
         self.b = np.zeros((models, self.context_dim))  # line 6
-        self.refresh_derived()
+        # refresh_derived's result for this A and b, without inverting: theta 0, A^-1 = I / lam
+        self.theta_A_inv = np.zeros((models, self.context_dim + 1, self.context_dim))
+        self.theta_A_inv[:, 1:] = identity / self.lam
         # Room for an update's outer product and scaled context; not state.
         self.scratch = (np.empty((self.context_dim, self.context_dim)), np.empty(self.context_dim))
 

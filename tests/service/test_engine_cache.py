@@ -12,6 +12,7 @@ import asyncio
 
 from app.engine import DecisionEngine
 from app.policy_config import PolicyConfig
+from app.schemas import DecideRequest
 from app.settings import Settings
 from app.store.redis_store import RedisStore
 from tests.servers import RedisServer
@@ -43,4 +44,39 @@ async def burst_on_a_stale_model(redis_server: RedisServer) -> None:
     assert policies[0].version == before.version + 1  # the reward is in the model read
     assert policies[0].policy.to_dict() != before.policy.to_dict()
     await store.delete_policy(CONFIG.name)
+    await store.close()
+
+
+LINUCB = PolicyConfig(name="cache-linucb", algorithm="linucb", arms=("a", "b", "c"), context_dim=4)
+
+
+def test_rewards_leave_the_model_to_the_next_decision(redis_server: RedisServer) -> None:
+    """A reward needs the policy's config, not its model: under rewards alone nothing reads the
+    model (for LinUCB at d = 128 that was a quarter of the API's CPU per reward, re-reading A
+    and inverting it at every refresh); the next decision reads it once, rewards included."""
+    asyncio.run(rewards_then_a_decision(redis_server))
+
+
+async def rewards_then_a_decision(redis_server: RedisServer) -> None:
+    store = RedisStore.from_url(redis_server.url, timeout=2, log_cap=1000, retention_seconds=60)
+    await store.delete_policy(LINUCB.name)
+    assert await store.create_policy(LINUCB)
+    engine = DecisionEngine(store, Settings(model_refresh_seconds=0))  # every check is due
+    context = [1.0, 0.0, 0.5, 0.0]
+    for i in range(20):
+        await engine.decide(LINUCB.name, DecideRequest(context=context, event_id=f"e{i}"))
+
+    monitor = redis_server.client()
+    monitor.config_resetstat()
+    statuses = [await engine.reward(LINUCB.name, f"e{i}", 1.0) for i in range(20)]
+    rewards_read = monitor.info("commandstats").get("cmdstat_hgetall", {}).get("calls", 0)
+    decision = await engine.decide(LINUCB.name, DecideRequest(context=context, event_id="next"))
+    decision_read = monitor.info("commandstats")["cmdstat_hgetall"]["calls"] - rewards_read
+    monitor.close()
+
+    assert statuses == ["accepted"] * 20
+    assert rewards_read == 0
+    assert decision_read == 1
+    assert decision.model_version == 20  # it decided with every reward learned
+    await store.delete_policy(LINUCB.name)
     await store.close()
