@@ -413,9 +413,10 @@ def read_policy_files(path: str | Path) -> tuple[dict[str, Any], dict[str, NDArr
 def load_policy(path: str | Path, exploration: float = 0.0) -> MLPPolicy:
     """The policy saved in directory ``path``, in NumPy (no torch needed).
 
-    Example:
-        >>> policy = load_policy("runs/ppo-cartpole/seed-0")            # doctest: +SKIP
-        >>> policy.act(obs, np.random.default_rng(0), deterministic=True)  # doctest: +SKIP
+    Example, on a policy ``sdm train`` saved::
+
+        policy = load_policy("runs/ppo-cartpole/seed-0")
+        action = policy.act(obs, np.random.default_rng(0), deterministic=True)
     """
     description, arrays = read_policy_files(path)
     encoding = ObsEncoding.from_dict(description["observation"])
