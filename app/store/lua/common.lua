@@ -11,12 +11,27 @@
 -- stack of matrices by rows ('A:<k>:<i>') (app/store/redis_store.py, state_fields).
 
 local CHUNK = 200  -- doubles per struct call: fast, and well under the C stack limit
+local FORMATS = {}  -- the struct format of n doubles, made once per n
+
+local function doubles_format(n)
+  local format = FORMATS[n]
+  if not format then
+    format = '<' .. string.rep('d', n)
+    FORMATS[n] = format
+  end
+  return format
+end
 
 local function unpack_doubles(packed, count)
+  if count <= CHUNK then  -- one struct call, its values the table (the end position dropped)
+    local values = {struct.unpack(doubles_format(count), packed)}
+    values[count + 1] = nil
+    return values
+  end
   local values, pos, i = {}, 1, 1
   while i <= count do
     local n = math.min(CHUNK, count - i + 1)
-    local chunk = {struct.unpack('<' .. string.rep('d', n), packed, pos)}
+    local chunk = {struct.unpack(doubles_format(n), packed, pos)}
     pos = chunk[n + 1]
     for j = 1, n do values[i + j - 1] = chunk[j] end
     i = i + n
@@ -25,10 +40,14 @@ local function unpack_doubles(packed, count)
 end
 
 local function pack_doubles(values)
-  local parts, i, count = {}, 1, #values
+  local count = #values
+  if count <= CHUNK then
+    return struct.pack(doubles_format(count), unpack(values))
+  end
+  local parts, i = {}, 1
   while i <= count do
     local n = math.min(CHUNK, count - i + 1)
-    parts[#parts + 1] = struct.pack('<' .. string.rep('d', n), unpack(values, i, i + n - 1))
+    parts[#parts + 1] = struct.pack(doubles_format(n), unpack(values, i, i + n - 1))
     i = i + n
   end
   return table.concat(parts)
