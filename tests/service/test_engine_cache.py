@@ -20,15 +20,22 @@ from tests.servers import RedisServer
 CONFIG = PolicyConfig(name="cache-q", algorithm="qlearning", arms=("a", "b", "c"), n_states=126)
 
 
+async def fresh_policy(
+    redis_server: RedisServer, config: PolicyConfig
+) -> tuple[RedisStore, DecisionEngine]:
+    """The policy ``config`` created anew, and an engine whose cache is stale at every call."""
+    store = RedisStore.from_url(redis_server.url, timeout=2, log_cap=1000, retention_seconds=60)
+    await store.delete_policy(config.name)
+    assert await store.create_policy(config)
+    return store, DecisionEngine(store, Settings(model_refresh_seconds=0))
+
+
 def test_a_burst_of_requests_on_a_stale_model_reads_it_once(redis_server: RedisServer) -> None:
     asyncio.run(burst_on_a_stale_model(redis_server))
 
 
 async def burst_on_a_stale_model(redis_server: RedisServer) -> None:
-    store = RedisStore.from_url(redis_server.url, timeout=2, log_cap=1000, retention_seconds=60)
-    await store.delete_policy(CONFIG.name)
-    assert await store.create_policy(CONFIG)
-    engine = DecisionEngine(store, Settings(model_refresh_seconds=0))  # stale at every call
+    store, engine = await fresh_policy(redis_server, CONFIG)
     before = await engine.cached_policy(CONFIG.name)
     await store.record_step(CONFIG, "e0", "s0", 1, 0, {"event_id": "e0"})
     assert (await store.record_step_reward(CONFIG.name, "e0", 1.0, None))[0] == "accepted"
@@ -58,10 +65,7 @@ def test_rewards_leave_the_model_to_the_next_decision(redis_server: RedisServer)
 
 
 async def rewards_then_a_decision(redis_server: RedisServer) -> None:
-    store = RedisStore.from_url(redis_server.url, timeout=2, log_cap=1000, retention_seconds=60)
-    await store.delete_policy(LINUCB.name)
-    assert await store.create_policy(LINUCB)
-    engine = DecisionEngine(store, Settings(model_refresh_seconds=0))  # every check is due
+    store, engine = await fresh_policy(redis_server, LINUCB)
     context = [1.0, 0.0, 0.5, 0.0]
     for i in range(20):
         await engine.decide(LINUCB.name, DecideRequest(context=context, event_id=f"e{i}"))
