@@ -129,9 +129,7 @@ def _train(
     def update(sample: ReplaySample) -> None:
         nonlocal updates
         x, a, r, x_next, discount, _ = minibatch(sample)
-        B = len(r)
-        a_both, log_prob_both = squashed_sample(actor(torch.cat([x, x_next])), d)
-        a_tilde, log_prob = a_both[:B], log_prob_both[:B]
+        a_tilde, log_prob = squashed_sample(actor(x), d)
         # The temperature (automatic entropy adjustment).
         if config.ent_coef is None:
             lambda_loss = -(log_lambda * (log_prob.detach() + H_target)).mean()
@@ -142,8 +140,8 @@ def _train(
         else:
             lam = torch.tensor(config.ent_coef)
         # The critics' soft Bellman target.
-        with torch.no_grad():
-            a_next, log_prob_next = a_both[B:].detach(), log_prob_both[B:].detach()
+        with torch.no_grad():  # the next actions off the graph: the actor's backward is for x only
+            a_next, log_prob_next = squashed_sample(actor(x_next), d)
             Q_next = critics_target(x_next, a_next).min(dim=0).values - lam * log_prob_next
             y = r + discount * Q_next
         critic_loss = 0.5 * (critics(x, a) - y).pow(2).mean(dim=1).sum()
