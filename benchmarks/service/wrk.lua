@@ -50,8 +50,7 @@ local headers = { ["Content-Type"] = "application/json" }
 
 function init(args)
   mode, path, prefix, dim = args[1], args[2], args[3], tonumber(args[4])
-  local rewarding = mode == "reward" or mode == "pzreward" or mode == "endstep"
-  if rewarding then
+  if mode == "reward" or mode == "pzreward" or mode == "endstep" then
     local limits = {}
     for n in string.gmatch(args[5], "[^,]+") do
       limits[#limits + 1] = tonumber(n)

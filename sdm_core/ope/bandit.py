@@ -151,9 +151,7 @@ def estimate_bandit(
         def add(
             self, block: LoggedEvents, rows: slice, q: FloatArray | None, fold: IntArray | None
         ) -> None:
-            pi = self.pi[rows]
-            check_distributions(pi, block.describe)  # checked while the block is in cache
-            run.add(block, pi, q, fold)
+            run.add(block, self.pi[rows], q, fold)
 
     estimation_pass(source, [OneTarget()], model, covariance=covariance, progress=progress)
     return run.estimates()
@@ -330,12 +328,14 @@ class EstimatorRun:
     def add(
         self, chunk: LoggedEvents, pi: FloatArray, q: FloatArray | None, fold: IntArray | None
     ) -> None:
-        """Add a block of events, the target's (checked) probabilities for it, the reward
-        model's predictions and the events' folds."""
+        """Add a block of events, the target's probabilities for it (checked here, while the
+        block is in cache: the target is read from memory once), the reward model's predictions
+        and the events' folds."""
         self.skipped += chunk.skipped
         if not len(chunk):
             return
         check_log(chunk, self.n_arms)
+        check_distributions(pi, chunk.describe)
         self.n_arms = chunk.n_arms
         if self.uses_model and q is None:
             raise ValueError("these estimators need reward predictions, and none were made")

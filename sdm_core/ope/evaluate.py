@@ -43,6 +43,7 @@ from sdm_core.ope.bandit import (
     checked_target,
     coefficient_covariance,
     estimation_pass,
+    target_array,
 )
 from sdm_core.ope.cache import LogCache, LogView, PerEvent
 from sdm_core.ope.estimate import Estimate, json_safe
@@ -531,7 +532,10 @@ class _CandidatePass:
     def start(self, chunk: LoggedEvents, u: FloatArray) -> None:
         """The candidate's probabilities for the chunk (computed once), and its replay."""
         pi = self.run.probabilities(chunk)
-        self.pi = None if pi is None else checked_target(pi, chunk)
+        # The weighting estimators check each block as they read it, before any figure is
+        # reported; replay alone reads the chunk here, unchecked otherwise.
+        check = checked_target if self.estimates is None else target_array
+        self.pi = None if pi is None else check(pi, chunk)
         if self.replay is not None:
             self.replay.add(chunk, self.run.matches(chunk, self.pi, u))
 
